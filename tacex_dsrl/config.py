@@ -1,0 +1,160 @@
+"""Typed, frozen configs. Defaults equal the paper's Table "Main hyperparameters".
+
+Change a value with ``dataclasses.replace(cfg, field=value)``; nothing is
+changed behind the caller's back.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """Observation encoders: visual CNN, tactile MLP, proprio pass-through.
+
+    Args:
+        image_size: Side of the square RGB image the CNN reads (paper: 64).
+        cnn_channels: Channels of the four 3x3 conv layers (paper: 32,32,32,32).
+        visual_latent_dim: Size of the visual feature v (paper: 50).
+        tactile_shape: Force-map shape H, W, C (paper: 32x64x3).
+        tactile_hidden: Tactile encoder MLP widths (paper: 256,256).
+        tactile_latent_dim: Size of the tactile feature iota (not in the table;
+            50 to match the visual latent).
+    """
+
+    image_size: int = 64
+    cnn_channels: tuple[int, ...] = (32, 32, 32, 32)
+    visual_latent_dim: int = 50
+    tactile_shape: tuple[int, int, int] = (32, 64, 3)
+    tactile_hidden: tuple[int, ...] = (256, 256)
+    tactile_latent_dim: int = 50  # not in the paper's table; matches visual_latent_dim
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    """Soft actor-critic over encoded states.
+
+    Args:
+        actor_lr: Actor learning rate (paper: 1e-4).
+        critic_lr: Critic (and encoder) learning rate (paper: 3e-4).
+        temperature_lr: Entropy temperature alpha learning rate (paper: 3e-4).
+        init_temperature: Initial alpha (MaxInfoRL / jaxrl default 1.0).
+        target_entropy: None for the automatic choice -action_dim (paper: automatic).
+        tau: Target-network smoothing (paper: 0.005).
+        hidden: Actor and critic MLP widths (paper: 128,128,128).
+        action_magnitude: Actions are tanh-squashed to +-this (paper: 1.0).
+        log_std_min: Lower bound of the actor's log-std.
+        log_std_max: Upper bound of the actor's log-std.
+        backup_entropy: Put the entropy (and bonus) term in the critic target.
+    """
+
+    actor_lr: float = 1e-4
+    critic_lr: float = 3e-4
+    temperature_lr: float = 3e-4
+    init_temperature: float = 1.0
+    target_entropy: float | None = None
+    tau: float = 0.005
+    hidden: tuple[int, ...] = (128, 128, 128)
+    action_magnitude: float = 1.0
+    log_std_min: float = -5.0  # jaxrl NormalTanhPolicy bounds
+    log_std_max: float = 2.0
+    backup_entropy: bool = True
+
+
+@dataclass(frozen=True)
+class DynamicsConfig:
+    """Ensemble dynamics model and the information-gain temperature lambda.
+
+    Args:
+        num_members: Ensemble size (paper: 5).
+        hidden: Member MLP widths (paper: 256,256).
+        lr: Dynamics learning rate (paper: 1e-3).
+        weight_decay: AdamW weight decay (paper: 1e-4).
+        predict_reward: Also predict the reward (paper: yes).
+        lambda_lr: Learning rate of lambda (paper: 3e-4).
+        init_lambda: Initial lambda (paper: 1.0).
+        normalizer_momentum: EMA momentum of the target normalizer; per-dimension
+            scales make the modalities' disagreements comparable (MaxInfoRL
+            normalizes its model outputs the same way).
+    """
+
+    num_members: int = 5
+    hidden: tuple[int, ...] = (256, 256)
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    predict_reward: bool = True
+    lambda_lr: float = 3e-4
+    init_lambda: float = 1.0
+    normalizer_momentum: float = 0.01
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The schedule shared by every online learner.
+
+    Args:
+        batch_size: Minibatch size (paper: 256).
+        discount: Per-env-step discount gamma (paper: 0.999); a chunk of k env
+            steps is discounted by gamma**k.
+        utd: Gradient steps per environment (chunk) step (paper: 20).
+        warmup_steps: Env steps before updates start (paper: 500).
+        query_frequency: Env steps per policy query, the chunk length (paper: 20).
+    """
+
+    batch_size: int = 256
+    discount: float = 0.999
+    utd: int = 20
+    warmup_steps: int = 500
+    query_frequency: int = 20
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """Everything a learner needs, one sub-config per component."""
+
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    sac: SACConfig = field(default_factory=SACConfig)
+    dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+def to_dict(cfg: Any) -> dict:
+    """Returns a JSON-ready dict of a (nested) config dataclass."""
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(cls: type, data: dict) -> Any:
+    """Builds config ``cls`` from ``to_dict`` output, restoring tuples and nesting.
+
+    Args:
+        cls: The config dataclass to build.
+        data: A dict as written by ``to_dict`` (for example read from JSON).
+
+    Raises:
+        ValueError: If ``data`` has keys ``cls`` does not know.
+    """
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} field(s) {unknown}; accepted: {sorted(names)}")
+    kwargs = {}
+    for key, value in data.items():
+        ftype = names[key].type
+        sub = _SUBCONFIGS.get(ftype if isinstance(ftype, str) else getattr(ftype, "__name__", ""))
+        if sub is not None and isinstance(value, dict):
+            value = from_dict(sub, value)
+        elif isinstance(value, list):
+            value = tuple(value)
+        kwargs[key] = value
+    return cls(**kwargs)
+
+
+_SUBCONFIGS = {
+    "EncoderConfig": EncoderConfig,
+    "SACConfig": SACConfig,
+    "DynamicsConfig": DynamicsConfig,
+    "TrainConfig": TrainConfig,
+}

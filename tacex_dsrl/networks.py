@@ -1,0 +1,190 @@
+"""Encoders, actor and critic.
+
+The state is s = [z, iota, v]: z the proprio state (passed through as the
+latent robot state), iota the tactile feature, v the visual feature.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from tacex_dsrl.config import EncoderConfig, SACConfig
+from tacex_dsrl.types import Observation, ObservationSpec
+
+
+def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, act: type[nn.Module] = nn.ReLU) -> nn.Sequential:
+    """A plain MLP: Linear-act blocks, then a Linear head.
+
+    Args:
+        in_dim: Input size.
+        hidden: Hidden widths.
+        out_dim: Output size.
+        act: Activation class.
+    """
+    layers: list[nn.Module] = []
+    d = in_dim
+    for h in hidden:
+        layers += [nn.Linear(d, h), act()]
+        d = h
+    layers.append(nn.Linear(d, out_dim))
+    return nn.Sequential(*layers)
+
+
+def symlog(x: torch.Tensor) -> torch.Tensor:
+    """sign(x) log(1 + |x|): squashes force magnitudes spanning decades."""
+    return torch.sign(x) * torch.log1p(x.abs())
+
+
+class VisualEncoder(nn.Module):
+    """DrQ-style CNN: 4 conv 3x3 layers (first stride 2), linear, LayerNorm, tanh.
+
+    Args:
+        image_size: Side of the square input image.
+        channels: Channels of the conv layers.
+        latent_dim: Size of the output v.
+    """
+
+    def __init__(self, image_size: int, channels: tuple[int, ...], latent_dim: int) -> None:
+        super().__init__()
+        convs: list[nn.Module] = []
+        c_in, side = 3, image_size
+        for i, c in enumerate(channels):
+            stride = 2 if i == 0 else 1
+            convs += [nn.Conv2d(c_in, c, 3, stride=stride), nn.ReLU()]
+            c_in, side = c, (side - 3) // stride + 1
+        self.convs = nn.Sequential(*convs)
+        self.head = nn.Sequential(nn.Linear(c_in * side * side, latent_dim), nn.LayerNorm(latent_dim), nn.Tanh())
+        self.out_dim = latent_dim
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        """Encodes uint8 images (B, H, W, 3) into v (B, latent_dim)."""
+        x = image.permute(0, 3, 1, 2).float().div_(255.0).sub_(0.5)
+        return self.head(self.convs(x).flatten(1))
+
+
+class TactileEncoder(nn.Module):
+    """MLP over the symlog force map, then LayerNorm and tanh.
+
+    Args:
+        shape: Force-map shape (H, W, C).
+        hidden: MLP widths.
+        latent_dim: Size of the output iota.
+    """
+
+    def __init__(self, shape: tuple[int, int, int], hidden: tuple[int, ...], latent_dim: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            mlp(math.prod(shape), hidden, latent_dim), nn.LayerNorm(latent_dim), nn.Tanh()
+        )
+        self.out_dim = latent_dim
+
+    def forward(self, tactile: torch.Tensor) -> torch.Tensor:
+        """Encodes force maps (B, H, W, C) in newtons into iota (B, latent_dim)."""
+        return self.net(symlog(tactile.float()).flatten(1))
+
+
+class Encoder(nn.Module):
+    """Encodes an Observation into the per-modality features of s = [z, iota, v].
+
+    Args:
+        spec: Which modalities are present and their shapes.
+        cfg: Encoder sizes.
+    """
+
+    def __init__(self, spec: ObservationSpec, cfg: EncoderConfig) -> None:
+        super().__init__()
+        self.spec = spec
+        self.visual = None
+        self.tactile = None
+        if spec.image_shape is not None:
+            self.visual = VisualEncoder(spec.image_shape[0], cfg.cnn_channels, cfg.visual_latent_dim)
+        if spec.tactile_shape is not None:
+            self.tactile = TactileEncoder(spec.tactile_shape, cfg.tactile_hidden, cfg.tactile_latent_dim)
+        self.dims = {}
+        if spec.state_dim:
+            self.dims["latent"] = spec.state_dim
+        if self.tactile is not None:
+            self.dims["tactile"] = self.tactile.out_dim
+        if self.visual is not None:
+            self.dims["visual"] = self.visual.out_dim
+        self.out_dim = sum(self.dims.values())
+
+    def forward(self, obs: Observation) -> dict[str, torch.Tensor]:
+        """Returns modality name -> feature, in the order latent, tactile, visual."""
+        feats = {}
+        if self.spec.state_dim:
+            feats["latent"] = obs.state.float()
+        if self.tactile is not None:
+            feats["tactile"] = self.tactile(obs.tactile)
+        if self.visual is not None:
+            feats["visual"] = self.visual(obs.image)
+        return feats
+
+
+def concat_features(feats: dict[str, torch.Tensor]) -> torch.Tensor:
+    """s = [z, iota, v] as one tensor (B, sum of dims)."""
+    return torch.cat(list(feats.values()), dim=-1)
+
+
+class Actor(nn.Module):
+    """Tanh-squashed Gaussian policy over the encoded state.
+
+    Args:
+        in_dim: Size of s.
+        action_dim: Size of the action (DSRL: the noise w).
+        cfg: Widths, log-std bounds and the action magnitude.
+    """
+
+    def __init__(self, in_dim: int, action_dim: int, cfg: SACConfig) -> None:
+        super().__init__()
+        self.net = mlp(in_dim, cfg.hidden, 2 * action_dim)
+        self.log_std_min, self.log_std_max = cfg.log_std_min, cfg.log_std_max
+        self.magnitude = cfg.action_magnitude
+
+    def forward(self, s: torch.Tensor, deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Samples an action and its log-probability.
+
+        Args:
+            s: Encoded states (B, in_dim).
+            deterministic: Return the squashed mean instead of a sample.
+
+        Returns:
+            (action (B, action_dim) within +-magnitude, log_prob (B,)).
+        """
+        mean, log_std = self.net(s).chunk(2, dim=-1)
+        # Smooth bounds on log-std, as jaxrl's NormalTanhPolicy.
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (torch.tanh(log_std) + 1)
+        if deterministic:
+            u = mean
+        else:
+            u = mean + log_std.exp() * torch.randn_like(mean)
+        # Gaussian log-density of u, then the tanh change of variables (numerically stable form).
+        log_prob = (-0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        log_prob = log_prob - (2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1)
+        action = torch.tanh(u)
+        log_prob = log_prob - s.new_tensor(math.log(self.magnitude)) * u.shape[-1]
+        return action * self.magnitude, log_prob
+
+
+class DoubleCritic(nn.Module):
+    """Two Q-networks over [s, a].
+
+    Args:
+        in_dim: Size of s.
+        action_dim: Size of a.
+        hidden: MLP widths.
+    """
+
+    def __init__(self, in_dim: int, action_dim: int, hidden: tuple[int, ...]) -> None:
+        super().__init__()
+        self.q1 = mlp(in_dim + action_dim, hidden, 1)
+        self.q2 = mlp(in_dim + action_dim, hidden, 1)
+
+    def forward(self, s: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Returns (Q1, Q2), each (B,)."""
+        x = torch.cat([s, a], dim=-1)
+        return self.q1(x).squeeze(-1), self.q2(x).squeeze(-1)
