@@ -1,0 +1,66 @@
+"""Task names and the one factory, `make_env`.
+
+A task is named ``"libero_90/<id>"`` with ``<id>`` its index in hf-libero's
+``libero_90`` benchmark; only the eight tactile tasks of the paper are offered.
+This module imports nothing heavy: LIBERO and robosuite load when an env is
+built.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from tasks.libero_env import TactileLiberoEnv
+
+# libero_90 index -> short description (benchmark order, see shared/STACK.md).
+TACTILE_LIBERO_90: dict[int, str] = {
+    58: "pick up the ketchup and put it in the tray",
+    69: "put the chocolate pudding to the left of the plate",
+    61: "pick up the chocolate pudding and put it in the tray",
+    77: "pick up the book and place it in the back compartment of the caddy",
+    55: "pick up the alphabet soup and put it in the tray",
+    21: "turn on the stove and put the frying pan on it",
+    56: "pick up the butter and put it in the tray",
+    20: "turn on the stove",
+}
+SUITE = "libero_90"
+TASK_NAMES: tuple[str, ...] = tuple(f"{SUITE}/{i}" for i in TACTILE_LIBERO_90)
+
+
+def parse_task_name(name: str | int) -> int:
+    """The libero_90 task id of a task name.
+
+    Args:
+        name: ``"libero_90/58"``, or the bare id ``58`` / ``"58"``.
+
+    Returns:
+        The libero_90 task index.
+
+    Raises:
+        ValueError: if `name` is not one of the eight tactile tasks.
+    """
+    text = str(name).strip()
+    suite, _, task = text.rpartition("/")
+    if suite in ("", SUITE) and task.isdigit() and int(task) in TACTILE_LIBERO_90:
+        return int(task)
+    raise ValueError(f"unknown task {name!r}; valid tasks are {', '.join(TASK_NAMES)} (or their bare ids)")
+
+
+def make_env(name: str | int, *, tactile: bool = True, **kwargs: Any) -> TactileLiberoEnv:
+    """Build one of the tactile LIBERO-90 tasks as a gymnasium env.
+
+    Args:
+        name: task name, e.g. ``"libero_90/58"`` (see `TASK_NAMES`).
+        tactile: True for the tactile Panda gripper and a ``tactile`` observation,
+            False for LIBERO's plain PandaGripper.
+        **kwargs: passed to `tasks.libero_env.TactileLiberoEnv` (``image_size``,
+            ``seed``, ``images``, ``max_episode_steps``, ...).
+
+    Returns:
+        The env; ``env.unwrapped.task_description`` is the language instruction.
+    """
+    task_id = parse_task_name(name)
+    from tasks.libero_env import TactileLiberoEnv
+
+    return TactileLiberoEnv(task_id=task_id, tactile=tactile, **kwargs)
