@@ -1,0 +1,107 @@
+"""Safe, atomic checkpoint files: tensors in safetensors, everything else JSON.
+
+Nothing here unpickles: optimizer states are flattened into named tensors plus
+a JSON description of their param groups.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+
+
+def atomic_write(path: str | Path, write: Any) -> None:
+    """Writes a file via a temporary sibling and ``os.replace``.
+
+    A crash during the write leaves any previous file at ``path`` intact.
+
+    Args:
+        path: Destination file.
+        write: Callable taking the temporary path and writing the content there.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def save_tensors(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict[str, Any] | None = None) -> None:
+    """Atomically saves tensors (made contiguous, on CPU) and JSON metadata to safetensors.
+
+    Args:
+        path: Destination ``.safetensors`` file.
+        tensors: Name -> tensor.
+        metadata: JSON-serializable dict stored in the file header.
+    """
+    flat = {k: v.detach().to("cpu").contiguous() for k, v in tensors.items()}
+    meta = {"json": json.dumps(metadata or {})}
+    atomic_write(path, lambda tmp: save_file(flat, tmp, metadata=meta))
+
+
+def load_tensors(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """Loads what ``save_tensors`` wrote: (tensors, metadata).
+
+    Raises:
+        FileNotFoundError: If ``path`` does not exist.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint file at {path}")
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        meta = json.loads((f.metadata() or {}).get("json", "{}"))
+    return load_file(str(path)), meta
+
+
+def optimizer_to_flat(prefix: str, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+    """Flattens an optimizer state into named tensors and a JSON-able description.
+
+    Args:
+        prefix: Name prefix of the tensors.
+        opt: The optimizer.
+    """
+    sd = opt.state_dict()
+    tensors, scalars = {}, {}
+    for idx, state in sd["state"].items():
+        for key, value in state.items():
+            if torch.is_tensor(value):
+                tensors[f"{prefix}/{idx}/{key}"] = value
+            else:
+                scalars[f"{idx}/{key}"] = value
+    return tensors, {"param_groups": sd["param_groups"], "scalars": scalars}
+
+
+def optimizer_from_flat(prefix: str, opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], desc: dict) -> None:
+    """Restores an optimizer from ``optimizer_to_flat`` output.
+
+    Args:
+        prefix: The prefix used when flattening.
+        opt: The optimizer to restore (same parameters, same order).
+        tensors: All tensors of the checkpoint.
+        desc: The JSON description.
+    """
+    state: dict[int, dict[str, Any]] = {}
+    head = prefix + "/"
+    for name, value in tensors.items():
+        if name.startswith(head):
+            idx, key = name[len(head):].split("/", 1)
+            state.setdefault(int(idx), {})[key] = value
+    for name, value in desc["scalars"].items():
+        idx, key = name.split("/", 1)
+        state.setdefault(int(idx), {})[key] = value
+    opt.load_state_dict({"state": state, "param_groups": desc["param_groups"]})

@@ -1,0 +1,122 @@
+"""Ensemble dynamics model: all members in one batched call, member axis first.
+
+Each member maps (s, a) to the next state's features per modality and the
+reward. Targets are normalized per dimension by running statistics so that
+the disagreement of modalities with different scales is comparable; the
+disagreement sigma^k is taken in that normalized space.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from tacex_dsrl.config import DynamicsConfig
+
+
+class EnsembleLinear(nn.Module):
+    """E independent linear layers applied with one batched matmul.
+
+    Args:
+        members: Number of members E.
+        in_dim: Input size.
+        out_dim: Output size.
+    """
+
+    def __init__(self, members: int, in_dim: int, out_dim: int) -> None:
+        super().__init__()
+        bound = 1.0 / math.sqrt(in_dim)  # nn.Linear's default init, per member
+        self.weight = nn.Parameter(torch.empty(members, in_dim, out_dim).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(members, 1, out_dim).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(E, B, in) -> (E, B, out)."""
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class EnsembleMLP(nn.Module):
+    """E MLPs with the same widths, evaluated together.
+
+    Args:
+        members: Number of members E.
+        in_dim: Input size.
+        hidden: Hidden widths.
+        out_dim: Output size.
+    """
+
+    def __init__(self, members: int, in_dim: int, hidden: tuple[int, ...], out_dim: int) -> None:
+        super().__init__()
+        dims = (in_dim, *hidden, out_dim)
+        self.layers = nn.ModuleList(EnsembleLinear(members, a, b) for a, b in zip(dims[:-1], dims[1:]))
+        self.members = members
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, in) shared by all members, or (E, B, in) per member -> (E, B, out)."""
+        if x.dim() == 2:
+            x = x.unsqueeze(0).expand(self.members, -1, -1)
+        for i, layer in enumerate(self.layers):
+            x = layer(x)
+            if i < len(self.layers) - 1:
+                x = F.silu(x)
+        return x
+
+
+class RunningNormalizer(nn.Module):
+    """Per-dimension EMA mean and variance, stored as buffers (saved with the model).
+
+    Args:
+        dim: Number of dimensions.
+        momentum: EMA momentum of each update.
+    """
+
+    def __init__(self, dim: int, momentum: float) -> None:
+        super().__init__()
+        self.momentum = momentum
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("var", torch.ones(dim))
+        self.register_buffer("count", torch.zeros((), dtype=torch.long))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        """Folds the batch x (B, dim) into the statistics (the first batch sets them)."""
+        m = self.momentum if self.count > 0 else 1.0
+        self.mean.lerp_(x.mean(0), m)
+        self.var.lerp_(x.var(0, unbiased=False), m)
+        self.count += 1
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        """(x - mean) / std, std floored at 1e-3 so constant targets stay finite."""
+        return (x - self.mean) / self.var.clamp_min(1e-6).sqrt()
+
+
+class EnsembleDynamics(nn.Module):
+    """Predicts per-modality next-state features and the reward from (s, a).
+
+    Args:
+        in_dim: Size of s.
+        action_dim: Size of a.
+        modality_dims: Ordered modality name -> feature size of its prediction target.
+        cfg: Ensemble size, widths, reward prediction, normalizer momentum.
+    """
+
+    def __init__(self, in_dim: int, action_dim: int, modality_dims: dict[str, int], cfg: DynamicsConfig) -> None:
+        super().__init__()
+        self.modality_dims = dict(modality_dims)
+        if cfg.predict_reward:
+            self.modality_dims["reward"] = 1
+        out_dim = sum(self.modality_dims.values())
+        self.net = EnsembleMLP(cfg.num_members, in_dim + action_dim, cfg.hidden, out_dim)
+        self.normalizer = RunningNormalizer(out_dim, cfg.normalizer_momentum)
+
+    def forward(self, s: torch.Tensor, a: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Normalized member predictions: modality name -> (E, B, dim)."""
+        out = self.net(torch.cat([s, a], dim=-1))
+        return dict(zip(self.modality_dims, out.split(list(self.modality_dims.values()), dim=-1)))
+
+    def targets(self, next_feats: dict[str, torch.Tensor], rewards: torch.Tensor) -> torch.Tensor:
+        """Concatenates the raw targets (B, out_dim) in the model's output order."""
+        parts = [rewards.reshape(-1, 1) if k == "reward" else next_feats[k] for k in self.modality_dims]
+        return torch.cat(parts, dim=-1)

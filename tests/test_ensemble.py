@@ -1,0 +1,61 @@
+"""The ensemble dynamics model: one batched call, independent members, honest disagreement."""
+
+import torch
+
+from tacex_dsrl.bonus import modality_disagreement
+from tacex_dsrl.config import DynamicsConfig
+from tacex_dsrl.ensemble import EnsembleDynamics, EnsembleMLP
+from tacex_dsrl.losses import dynamics_loss
+
+
+def test_batched_call_equals_each_member_on_its_own():
+    net = EnsembleMLP(members=5, in_dim=4, hidden=(16, 16), out_dim=3)
+    x = torch.randn(7, 4)
+    out = net(x)
+    assert out.shape == (5, 7, 3)
+    for e in range(5):
+        h = x
+        for i, layer in enumerate(net.layers):
+            h = h @ layer.weight[e] + layer.bias[e]
+            if i < len(net.layers) - 1:
+                h = torch.nn.functional.silu(h)
+        assert torch.allclose(out[e], h, atol=1e-6)
+    # members are initialised independently, so they disagree before training
+    assert out.std(0).mean() > 1e-3
+
+
+def test_dynamics_splits_its_output_per_modality_and_reward():
+    dyn = EnsembleDynamics(6, 2, {"latent": 3, "tactile": 4, "visual": 5}, DynamicsConfig(hidden=(8,)))
+    preds = dyn(torch.randn(10, 6), torch.randn(10, 2))
+    assert {k: tuple(v.shape) for k, v in preds.items()} == {
+        "latent": (5, 10, 3), "tactile": (5, 10, 4), "visual": (5, 10, 5), "reward": (5, 10, 1)}
+
+
+def test_disagreement_is_lower_where_the_model_was_trained_than_far_from_it():
+    torch.manual_seed(0)
+    dyn = EnsembleDynamics(2, 1, {"latent": 2}, DynamicsConfig(hidden=(64, 64)))
+    opt = torch.optim.AdamW(dyn.parameters(), lr=1e-3, weight_decay=1e-4)
+
+    def truth(s, a):
+        return torch.cat([torch.sin(3 * s[:, :1]) + a, torch.cos(2 * s[:, 1:])], -1), (s ** 2).sum(-1)
+
+    def sample(lo, hi, n=256):
+        return torch.empty(n, 2).uniform_(lo, hi), torch.empty(n, 1).uniform_(-1, 1)
+
+    s_far, a_far = sample(3.0, 5.0)
+    s_near, a_near = sample(-1.0, 1.0)
+    before_near = modality_disagreement(dyn(s_near, a_near))["latent"].mean()
+    for _ in range(400):
+        s, a = sample(-1.0, 1.0)
+        nxt, r = truth(s, a)
+        targets = dyn.targets({"latent": nxt}, r)
+        dyn.normalizer.update(targets)
+        loss, _ = dynamics_loss(torch.cat(list(dyn(s, a).values()), -1), dyn.normalizer.normalize(targets))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        near = modality_disagreement(dyn(s_near, a_near))["latent"].mean()
+        far = modality_disagreement(dyn(s_far, a_far))["latent"].mean()
+    assert near < 0.5 * before_near  # training shrank disagreement on the data...
+    assert far > 3 * near            # ...and far from it the members still disagree

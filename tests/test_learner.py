@@ -1,0 +1,123 @@
+"""Learner round trips, determinism, and one full update at image + tactile sizes."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from tacex_dsrl.config import DynamicsConfig, EncoderConfig, LearnerConfig, SACConfig
+from tacex_dsrl.learner import MaxInfoSACLearner, SACLearner, load_learner
+from tacex_dsrl.replay import ReplayBuffer
+from tacex_dsrl.types import ObservationSpec
+from tacex_dsrl.weights import parse_weights
+
+SPEC = ObservationSpec(image_shape=(16, 16, 3), tactile_shape=(4, 8, 3), state_dim=5)
+SMALL = LearnerConfig(
+    encoder=EncoderConfig(image_size=16, cnn_channels=(4, 4), visual_latent_dim=6, tactile_shape=(4, 8, 3),
+                          tactile_hidden=(16,), tactile_latent_dim=6),
+    sac=SACConfig(hidden=(16, 16)),
+    dynamics=DynamicsConfig(num_members=3, hidden=(16,)),
+)
+
+
+def make_buffer(seed=0, n=40):
+    rng = np.random.default_rng(seed)
+    buf = ReplayBuffer(SPEC, 3, capacity=n, seed=seed)
+    for _ in range(n):
+        obs = {"image": rng.integers(0, 256, (16, 16, 3)), "tactile": rng.random((4, 8, 3)) * 5,
+               "state": rng.normal(size=5)}
+        nxt = {"image": rng.integers(0, 256, (16, 16, 3)), "tactile": rng.random((4, 8, 3)) * 5,
+               "state": rng.normal(size=5)}
+        buf.add(obs, rng.uniform(-1, 1, 3), float(rng.random() < 0.2), 0.98, False, nxt)
+    return buf
+
+
+def make(kind, seed=0):
+    torch.manual_seed(seed)
+    if kind == "sac":
+        return SACLearner(SPEC, 3, SMALL)
+    return MaxInfoSACLearner(SPEC, 3, parse_weights("1,1,0"), SMALL)
+
+
+@pytest.mark.parametrize("kind", ["sac", "maxinfo"])
+def test_same_seed_gives_the_same_numbers(kind):
+    infos = []
+    for _ in range(2):
+        learner, buf = make(kind), make_buffer()
+        torch.manual_seed(1)
+        infos.append([learner.update(buf.sample(8)) for _ in range(3)])
+    assert infos[0] == infos[1]
+
+
+@pytest.mark.parametrize("kind", ["sac", "maxinfo"])
+def test_save_load_round_trip_gives_identical_outputs_and_updates(tmp_path, kind):
+    learner, buf = make(kind), make_buffer()
+    for _ in range(3):
+        learner.update(buf.sample(8))
+    learner.save(tmp_path / "learner.safetensors")
+    loaded = load_learner(tmp_path / "learner.safetensors")
+    batch = buf.sample(8)
+    assert torch.equal(learner.act(batch.obs, deterministic=True), loaded.act(batch.obs, deterministic=True))
+    # optimizer states, alpha/lambda and target networks came back too: the next update is identical
+    torch.manual_seed(5)
+    a = learner.update(batch)
+    torch.manual_seed(5)
+    b = loaded.update(batch)
+    assert a == b
+    assert loaded.num_updates == learner.num_updates
+
+
+def test_loading_a_checkpoint_from_another_config_is_refused(tmp_path):
+    make("sac").save(tmp_path / "sac.safetensors")
+    other = SACLearner(SPEC, 3, dataclasses.replace(SMALL, sac=SACConfig(hidden=(32, 32))))
+    with pytest.raises(ValueError, match="different config"):
+        other.load(tmp_path / "sac.safetensors")
+    with pytest.raises(ValueError, match="different kind"):
+        make("maxinfo").load(tmp_path / "sac.safetensors")
+
+
+def test_updates_learn_the_critic_and_keep_actions_in_bounds():
+    learner, buf = make("maxinfo"), make_buffer()
+    batch = buf.sample(32)
+    first = learner.update(batch)
+    for _ in range(60):
+        last = learner.update(batch)
+    assert last["losses/critic"] < first["losses/critic"]
+    a = learner.act(batch.obs)
+    assert a.shape == (32, 3) and a.abs().max() <= SMALL.sac.action_magnitude
+    for key in ("bonus/visual", "bonus/tactile", "bonus/latent", "bonus/lambda", "temperature/alpha"):
+        assert np.isfinite(last[key]), key
+
+
+def test_paper_defaults():
+    cfg = LearnerConfig()
+    assert (cfg.train.batch_size, cfg.train.discount, cfg.train.utd, cfg.train.warmup_steps,
+            cfg.train.query_frequency) == (256, 0.999, 20, 500, 20)
+    assert (cfg.sac.actor_lr, cfg.sac.critic_lr, cfg.sac.temperature_lr, cfg.sac.tau) == (1e-4, 3e-4, 3e-4, 0.005)
+    assert cfg.sac.hidden == (128, 128, 128) and cfg.sac.action_magnitude == 1.0 and cfg.sac.target_entropy is None
+    assert cfg.encoder.cnn_channels == (32, 32, 32, 32) and cfg.encoder.visual_latent_dim == 50
+    assert cfg.encoder.tactile_hidden == (256, 256) and cfg.encoder.tactile_shape == (32, 64, 3)
+    d = cfg.dynamics
+    assert (d.lambda_lr, d.init_lambda, d.lr, d.weight_decay, d.num_members, d.hidden) == (
+        3e-4, 1.0, 1e-3, 1e-4, 5, (256, 256))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.train.batch_size = 1  # type: ignore[misc]
+    learner = SACLearner(ObservationSpec(state_dim=3), 4)
+    assert learner.target_entropy == -4.0
+
+
+def test_dynamics_model_fits_state_transitions_inside_the_learner():
+    # state-only, so the targets do not drift with a training encoder
+    spec = ObservationSpec(state_dim=4)
+    learner = MaxInfoSACLearner(spec, 2, parse_weights("0,0,1"), SMALL)
+    rng = np.random.default_rng(0)
+    buf = ReplayBuffer(spec, 2, 64)
+    for _ in range(64):
+        s, a = rng.normal(size=4), rng.uniform(-1, 1, 2)
+        buf.add({"state": s}, a, 0.0, 0.99, False, {"state": np.tanh(s) + 0.1 * np.r_[a, a]})
+    batch = buf.sample(64)
+    first = learner.update(batch)
+    for _ in range(150):
+        last = learner.update(batch)
+    assert last["losses/dynamics"] < 0.3 * first["losses/dynamics"]
