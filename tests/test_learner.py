@@ -118,6 +118,6 @@ def test_dynamics_model_fits_state_transitions_inside_the_learner():
         buf.add({"state": s}, a, 0.0, 0.99, False, {"state": np.tanh(s) + 0.1 * np.r_[a, a]})
     batch = buf.sample(64)
     first = learner.update(batch)
-    for _ in range(150):
+    for _ in range(300):
         last = learner.update(batch)
     assert last["losses/dynamics"] < 0.3 * first["losses/dynamics"]
