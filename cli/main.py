@@ -14,6 +14,8 @@ import sys
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "bench-learner": ("cli.bench_learner", "time one MaxInfoSAC update at the paper's sizes"),
+    "eval": ("cli.eval", "success rate of a LeRobot VLA on a tactile LIBERO task, Gaussian or steered noise"),
+    "push": ("cli.push", "upload a trained steering head to the Hugging Face Hub"),
 }
 
 

@@ -81,6 +81,7 @@ class SteeringHead(nn.Module):
         self.spec, self.noise_space, self.encoder_cfg, self.sac_cfg, self.info = spec, noise, encoder_cfg, sac_cfg, info
         self.encoder = Encoder(spec, encoder_cfg)
         self.actor = Actor(self.encoder.out_dim, noise.dim, sac_cfg)
+        self.source = ""  # where it was loaded from (from_pretrained)
 
     def forward(self, obs: Observation, deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         """Steering actions and their log-probabilities.
@@ -178,6 +179,7 @@ class SteeringHead(nn.Module):
         except RuntimeError as err:
             first = str(err).splitlines()[1].strip() if "\n" in str(err) else str(err)
             raise ValueError(f"steering head {str(name_or_path)!r}: weights do not match its config.json ({first})") from None
+        head.source = str(name_or_path)
         return head.to(device).eval()
 
     @classmethod

@@ -1,0 +1,277 @@
+"""Success rate of a frozen VLA on a tactile LIBERO task, with Gaussian or steered noise.
+
+Each policy query decodes one action chunk and executes its first
+``query_frequency`` actions (paper: 20); cameras render only for the
+observation of the next query (``env.request_images()``), which is all the
+VLA and the steering head read. Without a steering head the noise is the base
+policy's own i.i.d. standard Gaussian; with one it is the head's deterministic
+(squashed-mean) noise.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from policies.steering_head import SteeringHead
+from policies.vla import VLADecoder, load_decoder
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """How to evaluate.
+
+    Args:
+        episodes: Number of episodes.
+        seed: Episode i resets with seed + i (it picks LIBERO's init state); also seeds the noise.
+        query_frequency: Actions executed per decoded chunk (paper: 20).
+        video_episode: Index of the episode to record (every step rendered), or None.
+    """
+
+    episodes: int = 10
+    seed: int = 0
+    query_frequency: int = 20
+    video_episode: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1; got {self.episodes}")
+        if self.query_frequency < 1:
+            raise ValueError(f"query_frequency must be >= 1; got {self.query_frequency}")
+
+
+@dataclass
+class EpisodeResult:
+    """One evaluation episode.
+
+    Args:
+        success: LIBERO's success check at the end.
+        steps: Env steps taken.
+        episode_return: Sum of rewards.
+        init_state_id: LIBERO init state the episode started from.
+    """
+
+    success: bool
+    steps: int
+    episode_return: float
+    init_state_id: int | None = None
+
+
+@dataclass
+class EvalSummary:
+    """Success rate with its binomial standard error, and the episodes behind it."""
+
+    policy: str
+    task: str
+    steering_head: str | None
+    episodes: int
+    successes: int
+    success_rate: float
+    success_stderr: float
+    seed: int
+    query_frequency: int
+    seconds: float
+    results: list[EpisodeResult] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict."""
+        return asdict(self)
+
+    def write_json(self, path: str | Path) -> Path:
+        """Writes the summary as JSON (parents created).
+
+        Args:
+            path: Output file.
+        """
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        return path
+
+
+def success_stderr(successes: int, episodes: int) -> float:
+    """Binomial standard error sqrt(p (1 - p) / n) of a success rate p = successes / n.
+
+    Args:
+        successes: Successful episodes.
+        episodes: All episodes (> 0).
+    """
+    p = successes / episodes
+    return math.sqrt(p * (1 - p) / episodes)
+
+
+def evaluate(
+    decoder: VLADecoder,
+    env: Any,
+    cfg: EvalConfig = EvalConfig(),
+    head: SteeringHead | None = None,
+    frames: list[np.ndarray] | None = None,
+    task: str = "",
+) -> EvalSummary:
+    """Runs ``cfg.episodes`` episodes and returns the success rate.
+
+    Args:
+        decoder: The frozen VLA; its instruction is set from the env's.
+        env: A tactile LIBERO env (``tasks.make_env``), images rendered on request.
+        cfg: Episodes, seed, query frequency, which episode to record.
+        head: Steering head choosing the noise; None for Gaussian noise.
+        frames: If given, the recorded episode's upright agent-view frames are appended.
+        task: Task name for the summary.
+
+    Raises:
+        ValueError: The chunk is shorter than ``query_frequency``, or the head's
+            noise space does not fit the decoder.
+    """
+    if decoder.chunk_size < cfg.query_frequency:
+        raise ValueError(
+            f"query_frequency {cfg.query_frequency} exceeds the policy's action chunk of {decoder.chunk_size}; "
+            f"pass a query frequency of at most {decoder.chunk_size}"
+        )
+    if head is not None and head.noise_space.noise_shape != decoder.noise_shape:
+        raise ValueError(
+            f"the steering head makes noise of shape {head.noise_space.noise_shape}, but the policy starts from "
+            f"{decoder.noise_shape}; use a head trained for this policy"
+        )
+    decoder.instruction = getattr(env.unwrapped, "task_description", decoder.instruction)
+    generator = torch.Generator().manual_seed(cfg.seed)
+    start, results = time.perf_counter(), []
+    for i in range(cfg.episodes):
+        record = frames if cfg.video_episode == i else None
+        results.append(run_episode(decoder, env, cfg.seed + i, cfg.query_frequency, head, generator, record))
+    successes = sum(r.success for r in results)
+    return EvalSummary(
+        policy=decoder.name, task=task, steering_head=None if head is None else head.source,
+        episodes=cfg.episodes, successes=successes, success_rate=successes / cfg.episodes,
+        success_stderr=success_stderr(successes, cfg.episodes), seed=cfg.seed,
+        query_frequency=cfg.query_frequency, seconds=time.perf_counter() - start, results=results,
+    )
+
+
+def run_episode(
+    decoder: VLADecoder,
+    env: Any,
+    seed: int,
+    query_frequency: int,
+    head: SteeringHead | None,
+    generator: torch.Generator,
+    frames: list[np.ndarray] | None = None,
+) -> EpisodeResult:
+    """One episode: decode a chunk, execute its first ``query_frequency`` actions, repeat.
+
+    Args:
+        decoder: The frozen VLA.
+        env: A tactile LIBERO env.
+        seed: Reset seed.
+        query_frequency: Actions executed per chunk.
+        head: Steering head, or None for Gaussian noise.
+        generator: Torch RNG of the Gaussian noise.
+        frames: If given, every step is rendered and its upright agent view appended.
+    """
+    obs, info = env.reset(seed=seed)
+    init_state_id = info.get("init_state_id")
+    if frames is not None:
+        frames.append(np.ascontiguousarray(obs["image"][::-1, ::-1]))
+    steps, total, done = 0, 0.0, False
+    while not done:
+        noise = decoder.sample_noise(1, generator) if head is None else head.noise(head.observation(obs))
+        chunk = decoder.decode(obs, noise)[0, :query_frequency].double().numpy()
+        for k, action in enumerate(chunk):
+            if frames is not None or k == len(chunk) - 1:
+                env.unwrapped.request_images()  # fresh images for the next query (or the video)
+            obs, reward, terminated, truncated, info = env.step(action)
+            steps, total = steps + 1, total + float(reward)
+            if frames is not None:
+                frames.append(np.ascontiguousarray(obs["image"][::-1, ::-1]))
+            done = terminated or truncated
+            if done:
+                break
+    return EpisodeResult(bool(info.get("is_success", False)), steps, total, init_state_id)
+
+
+def write_mp4(frames: list[np.ndarray], path: str | Path, fps: int = 20) -> Path:
+    """Writes uint8 (H, W, 3) RGB frames as an H.264 (or MPEG-4) MP4 with PyAV.
+
+    Args:
+        frames: The frames, all the same size.
+        path: Output file.
+        fps: Frames per second (LIBERO control: 20 Hz).
+    """
+    import av
+
+    if not frames:
+        raise ValueError("no frames to write; the recorded episode has none")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    h, w = frames[0].shape[:2]
+    with av.open(str(path), mode="w") as container:
+        codec = "libx264" if "libx264" in av.codecs_available else "mpeg4"
+        stream = container.add_stream(codec, rate=fps)
+        stream.width, stream.height, stream.pix_fmt = w + w % 2, h + h % 2, "yuv420p"
+        for frame in frames:
+            padded = np.pad(frame, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+            container.mux(stream.encode(av.VideoFrame.from_ndarray(padded, format="rgb24")))
+        container.mux(stream.encode())
+    return path
+
+
+def evaluate_on_task(
+    policy: str | Path,
+    task: str | int,
+    cfg: EvalConfig = EvalConfig(),
+    steering_head: str | Path | None = None,
+    max_episode_steps: int | None = None,
+    image_size: int | None = None,
+    device: str = "cpu",
+    tokenizer: str | None = None,
+    video: str | Path | None = None,
+) -> EvalSummary:
+    """Loads a VLA (and optionally a steering head), builds the task, and evaluates.
+
+    Args:
+        policy: LeRobot checkpoint: Hub repo id or local directory.
+        task: Tactile LIBERO task, ``"libero_90/58"`` or ``58``.
+        cfg: Episodes, seed, query frequency, recorded episode.
+        steering_head: Steering head directory or repo id; None for Gaussian noise.
+        max_episode_steps: Truncation (default: the task's 400).
+        image_size: Camera size (default: the policy's declared image size).
+        device: Torch device of the VLA and head.
+        tokenizer: Local tokenizer directory replacing the checkpoint's.
+        video: MP4 path for episode ``cfg.video_episode`` (0 if None).
+    """
+    import tasks
+
+    name = f"libero_90/{tasks.parse_task_name(task)}"
+    head = None if steering_head is None else SteeringHead.from_pretrained(steering_head, device=device)
+    decoder = load_decoder(policy, device=device, tokenizer=tokenizer)
+    size = image_size or decoder_image_size(decoder)
+    kwargs = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
+    env = tasks.make_env(name, tactile=True, image_size=size, seed=cfg.seed, **kwargs)
+    if video is not None and cfg.video_episode is None:
+        cfg = EvalConfig(cfg.episodes, cfg.seed, cfg.query_frequency, video_episode=0)
+    frames: list[np.ndarray] | None = [] if video is not None else None
+    try:
+        summary = evaluate(decoder, env, cfg, head, frames, task=name)
+    finally:
+        env.close()
+    if video is not None:
+        write_mp4(frames, video)
+    return summary
+
+
+def decoder_image_size(decoder: VLADecoder) -> int:
+    """Side of the policy's first declared camera image (render at it to avoid a resize).
+
+    Args:
+        decoder: The loaded decoder.
+    """
+    features = decoder.policy.config.image_features
+    if not features:
+        return 128
+    return int(next(iter(features.values())).shape[-1])

@@ -1,0 +1,126 @@
+"""``tacex-dsrl eval`` and ``policies.evaluation``: a fake env for the loop, task 58 for the real thing."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import policy_fixtures as pf
+from cli.main import main
+from policies.evaluation import EvalConfig, evaluate, success_stderr
+from policies.noise import NoiseSpace
+from policies.steering_head import SteeringHead
+from tacex_dsrl.config import EncoderConfig, SACConfig
+from tacex_dsrl.types import ObservationSpec
+
+
+class CountingEnv:
+    """Succeeds at step ``succeed_at`` of odd-seeded episodes; counts renders and actions."""
+
+    task_description = pf.TASK
+
+    def __init__(self, succeed_at: int = 30, max_steps: int = 45) -> None:
+        self.succeed_at, self.max_steps, self.requests, self.actions = succeed_at, max_steps, 0, []
+        self.unwrapped = self
+
+    def reset(self, seed=None):
+        self.t, self.seed = 0, seed
+        return pf.libero_observation(28, seed=seed), {"init_state_id": seed}
+
+    def request_images(self):
+        self.requests += 1
+
+    def step(self, action):
+        self.t += 1
+        self.actions.append(action)
+        success = self.seed % 2 == 1 and self.t >= self.succeed_at
+        return pf.libero_observation(28, seed=self.t), float(success), success, self.t >= self.max_steps, {"is_success": success}
+
+
+@pytest.fixture(scope="module")
+def pi0():
+    return pf.load_tiny("pi0")
+
+
+def small_head(source_spec=ObservationSpec(image_shape=(32, 32, 3), tactile_shape=(32, 64, 3), state_dim=8)):
+    return SteeringHead(source_spec, NoiseSpace("tiled", 50, 32), EncoderConfig(image_size=32, cnn_channels=(8,), tactile_hidden=(16,)),
+                        SACConfig(hidden=(16,)))
+
+
+def test_evaluate_executes_query_frequency_actions_per_chunk(pi0):
+    env = CountingEnv()
+    summary = evaluate(pi0, env, EvalConfig(episodes=4, seed=10, query_frequency=20))
+    assert [r.steps for r in summary.results] == [45, 30, 45, 30]  # seeds 10..13: odd seeds succeed at 30
+    assert summary.successes == 2 and summary.success_rate == 0.5
+    assert summary.success_stderr == pytest.approx(math.sqrt(0.25 / 4))
+    # One render per query, requested on a chunk's last step: 45 steps -> 2, 30 steps -> 1 (ends mid-chunk).
+    assert env.requests == 2 + 1 + 2 + 1
+    assert all(a.shape == (7,) and a.dtype == np.float64 for a in env.actions)
+    assert pi0.instruction == pf.TASK  # taken from the env
+
+
+def test_evaluate_with_steering_head_is_deterministic(pi0):
+    head = small_head()
+    runs = []
+    for _ in range(2):
+        env = CountingEnv(max_steps=20)
+        evaluate(pi0, env, EvalConfig(episodes=1, seed=0), head=head)
+        runs.append(np.stack(env.actions))
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_evaluate_refuses_a_chunk_shorter_than_the_query_or_a_foreign_head(pi0):
+    with pytest.raises(ValueError, match="exceeds the policy's action chunk of 50"):
+        evaluate(pi0, CountingEnv(), EvalConfig(episodes=1, query_frequency=51))
+    head = SteeringHead(ObservationSpec(state_dim=8), NoiseSpace("tiled", 24, 7), EncoderConfig(), SACConfig(hidden=(8,)))
+    with pytest.raises(ValueError, match="use a head trained for this policy"):
+        evaluate(pi0, CountingEnv(), EvalConfig(episodes=1), head=head)
+
+
+def test_success_stderr():
+    assert success_stderr(0, 5) == 0.0 and success_stderr(5, 5) == 0.0
+    assert success_stderr(3, 10) == pytest.approx(math.sqrt(0.3 * 0.7 / 10))
+
+
+def test_eval_bad_input_is_one_line_and_keeps_saved_files(tmp_path, capsys, monkeypatch):
+    assert main(["eval", "--policy", "x", "--task", "3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown task '3'" in err[0] and "libero_90/58" in err[0]
+    summary = tmp_path / "summary.json"
+    summary.write_text('{"keep": true}')
+    assert main(["eval", "--policy", "x", "--task", "58", "--output", str(summary)]) == 2
+    assert "exists; pass --overwrite" in capsys.readouterr().err and json.loads(summary.read_text()) == {"keep": True}
+    import huggingface_hub.constants
+
+    monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", True)
+    assert main(["eval", "--policy", "nobody/pi0-libero", "--task", "58", "--output", str(tmp_path / "o.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'nobody/pi0-libero'" in err[0] and "local directory" in err[0]
+
+
+@pytest.mark.slow
+@pytest.mark.libero
+@pytest.mark.render
+def test_eval_runs_task_58_with_the_small_pi0_and_a_steering_head(tmp_path, capsys):
+    policy = pf.checkpoint("pi0")
+    small_head().save_pretrained(tmp_path / "head")
+    out = tmp_path / "gauss.json"
+    common = ["--policy", str(policy), "--task", "58", "--episodes", "2", "--seed", "3", "--max-steps", "40"]
+    with pf.shrunk_pi0():
+        assert main(["eval", *common, "--output", str(out), "--video", str(tmp_path / "ep.mp4")]) == 0
+        assert main(["eval", *common, "--steering-head", str(tmp_path / "head"), "--output", str(tmp_path / "head.json")]) == 0
+    printed = capsys.readouterr().out
+    assert "libero_90/58" in printed and "success rate" in printed and "steering head" in printed
+    for name in ("gauss.json", "head.json"):
+        summary = json.loads((tmp_path / name).read_text())
+        assert summary["episodes"] == 2 and len(summary["results"]) == 2
+        assert [r["steps"] for r in summary["results"]] == [40, 40]  # random weights never succeed
+        assert summary["success_rate"] == 0.0 and summary["task"] == "libero_90/58"
+    assert json.loads((tmp_path / "head.json").read_text())["steering_head"] == str(tmp_path / "head")
+    import av
+
+    with av.open(str(tmp_path / "ep.mp4")) as video:
+        assert sum(1 for _ in video.decode(video=0)) == 41  # the reset frame and 40 steps
