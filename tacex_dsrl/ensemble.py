@@ -17,6 +17,29 @@ from torch.nn import functional as F
 from tacex_dsrl.config import DynamicsConfig
 
 
+class _BatchedLinear(torch.autograd.Function):
+    """baddbmm whose backward multiplies contiguous operands.
+
+    Autograd's own bmm backward multiplies transposed views, which on the CPU
+    falls off the fast BLAS path (measured here: about 8x slower than a
+    Python loop over members). Making the operands contiguous restores it.
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(x, weight)
+        return torch.baddbmm(bias, x, weight)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        x, weight = ctx.saved_tensors
+        grad = grad.contiguous()
+        gx = torch.bmm(grad, weight.transpose(1, 2).contiguous()) if ctx.needs_input_grad[0] else None
+        gw = torch.bmm(x.transpose(1, 2).contiguous(), grad) if ctx.needs_input_grad[1] else None
+        gb = grad.sum(1, keepdim=True) if ctx.needs_input_grad[2] else None
+        return gx, gw, gb
+
+
 class EnsembleLinear(nn.Module):
     """E independent linear layers applied with one batched matmul.
 
@@ -34,7 +57,7 @@ class EnsembleLinear(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(E, B, in) -> (E, B, out)."""
-        return torch.baddbmm(self.bias, x, self.weight)
+        return _BatchedLinear.apply(x.contiguous(), self.weight, self.bias)
 
 
 class EnsembleMLP(nn.Module):

@@ -59,3 +59,20 @@ def test_disagreement_is_lower_where_the_model_was_trained_than_far_from_it():
         far = modality_disagreement(dyn(s_far, a_far))["latent"].mean()
     assert near < 0.5 * before_near  # training shrank disagreement on the data...
     assert far > 3 * near            # ...and far from it the members still disagree
+
+
+def test_batched_linear_gradients_match_autograd():
+    from tacex_dsrl.ensemble import EnsembleLinear
+
+    layer = EnsembleLinear(3, 4, 2).double()
+    x = torch.randn(3, 5, 4, dtype=torch.double, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda x, w, b: type(layer).forward(
+        type("L", (), {"weight": w, "bias": b})(), x), (x, layer.weight, layer.bias))
+    # and equal to the plain baddbmm graph
+    out = layer(x)
+    ref = torch.baddbmm(layer.bias, x, layer.weight)
+    g = torch.randn_like(out)
+    grads = torch.autograd.grad(out, (x, layer.weight, layer.bias), g)
+    ref_grads = torch.autograd.grad(ref, (x, layer.weight, layer.bias), g)
+    for a, b in zip(grads, ref_grads):
+        assert torch.allclose(a, b)
