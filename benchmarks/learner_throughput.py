@@ -71,15 +71,18 @@ def make_batch(batch_size: int, device: str):
 
 
 def steps_per_second(update, iters: int, device: str) -> float:
+    """1 / median seconds per call (the median resists this shared machine's noise)."""
     update()  # warm-up (allocations, cuDNN autotune)
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
-    t0 = time.perf_counter()
+    times = []
     for _ in range(iters):
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        t0 = time.perf_counter()
         update()
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
-    return iters / (time.perf_counter() - t0)
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        times.append(time.perf_counter() - t0)
+    return 1.0 / float(np.median(times))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -88,7 +91,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--skip-lerobot", action="store_true", help="leave out LeRobot's SAC")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads for every variant (0: torch's default)")
     args = p.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     cfg = LearnerConfig()
     batch = make_batch(args.batch_size, args.device)
     print(f"device={args.device} threads={torch.get_num_threads()} batch={args.batch_size} "
