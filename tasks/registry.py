@@ -51,7 +51,10 @@ def make_env(name: str | int, *, tactile: bool = True, **kwargs: Any) -> Tactile
     """Build one of the tactile LIBERO-90 tasks as a gymnasium env.
 
     Args:
-        name: task name, e.g. ``"libero_90/58"`` (see `TASK_NAMES`).
+        name: task name, e.g. ``"libero_90/58"`` (see `TASK_NAMES`), or an
+            exploration scene ``"explore/single"`` / ``"explore/multi"``
+            (`tasks.explore.env.ExploreEnv`; ``tactile`` is ignored there,
+            ``kwargs`` go to it).
         tactile: True for the tactile Panda gripper and a ``tactile`` observation,
             False for LIBERO's plain PandaGripper.
         **kwargs: passed to `tasks.libero_env.TactileLiberoEnv` (``image_size``,
@@ -60,7 +63,23 @@ def make_env(name: str | int, *, tactile: bool = True, **kwargs: Any) -> Tactile
     Returns:
         The env; ``env.unwrapped.task_description`` is the language instruction.
     """
+    # -- from-scratch exploration scenes (issue 6); the LIBERO path below is unchanged.
+    if str(name).startswith(EXPLORE_PREFIX):
+        return _make_explore_env(str(name), **kwargs)
     task_id = parse_task_name(name)
     from tasks.libero_env import TactileLiberoEnv
 
     return TactileLiberoEnv(task_id=task_id, tactile=tactile, **kwargs)
+
+
+# -- exploration scenes (issue 6) -------------------------------------------------------------
+EXPLORE_PREFIX = "explore/"
+EXPLORE_NAMES: tuple[str, ...] = ("explore/single", "explore/multi")
+
+
+def _make_explore_env(name: str, **kwargs: Any):
+    if name not in EXPLORE_NAMES:
+        raise ValueError(f"unknown exploration scene {name!r}; valid scenes are {', '.join(EXPLORE_NAMES)}")
+    from tasks.explore.env import ExploreEnv
+
+    return ExploreEnv(scene=name[len(EXPLORE_PREFIX):], **kwargs)
