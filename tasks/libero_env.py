@@ -46,7 +46,13 @@ import numpy as np
 from gymnasium import spaces
 
 from tasks.registry import SUITE, TACTILE_LIBERO_90
-from tasks.tactile_gripper import FINGERS, GRIPPER_NAME, N_CHANNELS, SENSOR_SIZE, ensure_touch_grid_extension
+from tasks.tactile_gripper import (
+    DEFAULT_GEOM_GRID,
+    FINGERS,
+    N_CHANNELS,
+    SENSOR_SIZE,
+    ensure_touch_grid_extension,
+)
 
 IMAGE_MODES = ("on_request", "always", "never")
 CAMERAS = {"image": "agentview", "wrist_image": "robot0_eye_in_hand"}
@@ -90,7 +96,7 @@ def _tactile_problem_class(base: type) -> type:
     return _TACTILE_CLASSES[base]
 
 
-def _build_libero(bddl_file: str, tactile: bool, image_size: int, renderer: bool, hard_reset: bool):
+def _build_libero(bddl_file: str, tactile: bool, image_size: int, renderer: bool, hard_reset: bool, taxels):
     """The robosuite env LIBERO's OffScreenRenderEnv would build, minus camera observables."""
     from tasks.assets import use_pypi_assets_if_needed
 
@@ -100,16 +106,17 @@ def _build_libero(bddl_file: str, tactile: bool, image_size: int, renderer: bool
 
     problem = bddl_utils.get_problem_info(bddl_file)
     problem_class = TASK_MAPPING[problem["problem_name"]]
+    gripper = "default"
     if tactile:
         from tasks.tactile_gripper import register_tactile_gripper
 
-        register_tactile_gripper()
+        gripper = register_tactile_gripper(taxels).__name__
         problem_class = _tactile_problem_class(problem_class)
     env = problem_class(
         bddl_file,
         robots=["Panda"],
         controller_configs=robosuite.load_controller_config(default_controller="OSC_POSE"),
-        gripper_types=GRIPPER_NAME if tactile else "default",
+        gripper_types=gripper,
         initialization_noise=None,
         use_camera_obs=False,
         has_renderer=False,
@@ -138,6 +145,8 @@ class TactileLiberoEnv(gym.Env):
         max_episode_steps: steps after which an episode is truncated.
         hard_reset: rebuild the MuJoCo model on every reset, as LeRobot does.
         render_mode: None or "rgb_array" (gymnasium's `render`).
+        taxels: (rows, cols) of taxel collision geoms per finger pad (the sensor
+            map stays 32x32; fewer geoms are cheaper but resolve contact coarser).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -152,6 +161,7 @@ class TactileLiberoEnv(gym.Env):
         max_episode_steps: int = MAX_EPISODE_STEPS,
         hard_reset: bool = False,
         render_mode: str | None = None,
+        taxels: tuple[int, int] = DEFAULT_GEOM_GRID,
     ):
         _validate(task_id, image_size, images, max_episode_steps, render_mode)
         from libero.libero import benchmark, get_libero_path
@@ -165,7 +175,12 @@ class TactileLiberoEnv(gym.Env):
         bddl = os.path.join(get_libero_path("bddl_files"), task.problem_folder, task.bddl_file)
         self._init_states = get_task_init_states(suite, task_id)
         self._env, self.task_description = _build_libero(
-            bddl, tactile, image_size, renderer=images != "never" or render_mode is not None, hard_reset=hard_reset
+            bddl,
+            tactile,
+            image_size,
+            renderer=images != "never" or render_mode is not None,
+            hard_reset=hard_reset,
+            taxels=taxels,
         )
         self._tactile_reader = None
         self._peak = None

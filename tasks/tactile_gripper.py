@@ -41,9 +41,12 @@ GRIPPER_NAME = "TactilePandaGripper"
 SENSOR_SIZE = (32, 32)  # (rows, cols) of one finger's map; the paper's 32x32 per finger
 N_CHANNELS = 3  # normal, shear x, shear y
 FINGERS = ("left", "right")
-# Taxel collision boxes per pad side; the sensor's 32x32 bins are filled from
-# these contact points. 16 per side is 1 mm taxels on Panda's 16 mm pad.
-DEFAULT_GEOM_GRID = (16, 16)
+# Taxel collision geoms per pad side; the sensor's 32x32 bins are filled from
+# their contact points. 8 per side is a 2 mm pitch on Panda's 16 mm pad; each
+# taxel costs a narrow-phase test near objects, and on the task-58 grasp 8x8
+# adds 7% to env step time against 10% for 12x12 and 16% for 16x16
+# (benchmarks/env_throughput.py, notes/issue-3.md).
+DEFAULT_GEOM_GRID = (8, 8)
 # The sensor site sits this many pad half-widths behind the contact face: the
 # bins are uniform in angle, so a far site keeps them nearly uniform in length
 # (4 half-widths: edge bins 6% wider than centre ones).
@@ -248,11 +251,14 @@ def _make_tactile_panda_class():
 
         Args:
             idn: robosuite's instance id (the naming prefix is ``gripper{idn}_``).
-            geom_grid: (rows, cols) of taxel collision boxes per pad.
+            geom_grid: (rows, cols) of taxel geoms per pad; None takes the class default.
         """
 
-        def __init__(self, idn: int | str = 0, geom_grid: tuple[int, int] = DEFAULT_GEOM_GRID):
+        default_geom_grid: tuple[int, int] = DEFAULT_GEOM_GRID
+
+        def __init__(self, idn: int | str = 0, geom_grid: tuple[int, int] | None = None):
             super().__init__(idn=idn)
+            geom_grid = _check_grid(geom_grid or self.default_geom_grid)
             self.pads: dict[str, TactilePad] = {}
             for finger, index in zip(FINGERS, (1, 2)):
                 self.pads[finger] = self._make_pad_tactile(finger, index, geom_grid)
@@ -304,16 +310,41 @@ def _make_tactile_panda_class():
 _GRIPPER_CLASS = None
 
 
-def register_tactile_gripper() -> type:
-    """Create `TactilePandaGripper` once and add it to robosuite's gripper registry.
+def gripper_name(geom_grid: tuple[int, int] = DEFAULT_GEOM_GRID) -> str:
+    """robosuite registry name of the tactile gripper with `geom_grid` taxels per pad.
+
+    Args:
+        geom_grid: (rows, cols) of taxel collision geoms per pad.
+    """
+    rows, cols = _check_grid(geom_grid)
+    return GRIPPER_NAME if (rows, cols) == DEFAULT_GEOM_GRID else f"{GRIPPER_NAME}_{rows}x{cols}"
+
+
+def _check_grid(geom_grid) -> tuple[int, int]:
+    grid = tuple(geom_grid)
+    if len(grid) != 2 or not all(isinstance(n, int) and 1 <= n <= SENSOR_SIZE[0] for n in grid):
+        raise ValueError(f"geom_grid {geom_grid!r} must be two ints in [1, {SENSOR_SIZE[0]}]")
+    return grid
+
+
+def register_tactile_gripper(geom_grid: tuple[int, int] = DEFAULT_GEOM_GRID) -> type:
+    """Create the tactile gripper class once and add it to robosuite's gripper registry.
+
+    Args:
+        geom_grid: (rows, cols) of taxel collision geoms per pad; the default
+            registers ``"TactilePandaGripper"``, others ``"TactilePandaGripper_RxC"``.
 
     Returns:
-        The gripper class; robosuite envs accept ``gripper_types="TactilePandaGripper"``.
+        The gripper class; its ``__name__`` is the name robosuite's
+        ``gripper_types`` accepts.
     """
     global _GRIPPER_CLASS
     if _GRIPPER_CLASS is None:
         _GRIPPER_CLASS = _make_tactile_panda_class()
     from robosuite.models.grippers import GRIPPER_MAPPING
 
-    GRIPPER_MAPPING.setdefault(GRIPPER_NAME, _GRIPPER_CLASS)
-    return GRIPPER_MAPPING[GRIPPER_NAME]
+    name = gripper_name(geom_grid)
+    if name not in GRIPPER_MAPPING:
+        attrs = {"default_geom_grid": _check_grid(geom_grid)}
+        GRIPPER_MAPPING[name] = _GRIPPER_CLASS if name == GRIPPER_NAME else type(name, (_GRIPPER_CLASS,), attrs)
+    return GRIPPER_MAPPING[name]

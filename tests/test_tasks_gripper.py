@@ -13,6 +13,7 @@ mujoco = pytest.importorskip("mujoco")
 pytest.importorskip("robosuite")
 
 from tasks.tactile_gripper import (  # noqa: E402
+    DEFAULT_GEOM_GRID,
     SENSOR_SIZE,
     add_tactile_pad,
     ensure_touch_grid_extension,
@@ -23,8 +24,8 @@ from tasks.tactile_sensor import PeakTracker, TouchGridReader, touch_grid_config
 PAD_Z = 0.0934  # height of the pad centres in the hand's frame
 
 
-def _scene_xml(obj_pos=(0.0, 0.0, PAD_Z), obj_half=(0.015, 0.015, 0.015), declare=True) -> str:
-    gripper = register_tactile_gripper()(idn=0)
+def _scene_xml(obj_pos=(0.0, 0.0, PAD_Z), obj_half=(0.015, 0.015, 0.015), declare=True, grid=None) -> str:
+    gripper = register_tactile_gripper(*([grid] if grid else []))(idn=0)
     root = gripper.root
     if declare:
         ensure_touch_grid_extension(root)
@@ -93,7 +94,8 @@ def test_gripper_keeps_panda_joints_actuators_and_visuals():
     np.testing.assert_array_equal(tactile.init_qpos, plain.init_qpos)
     assert tactile.dof == plain.dof == 1
     taxels = [g for g in tactile.contact_geoms if "_taxel_" in g]
-    assert len(taxels) > 2 * 8 * 8
+    assert len(taxels) == 2 * DEFAULT_GEOM_GRID[0] * DEFAULT_GEOM_GRID[1]
+    assert set(tactile.important_geoms["left_fingerpad"]) > {t for t in taxels if "left" in t}
 
 
 def test_free_space_reads_zero_and_a_squeeze_reads_on_both_fingers(centred):
@@ -126,6 +128,13 @@ def test_contact_location_moves_the_map():
         assert low[:, cols, 0].sum() > 0.5 and high[:, cols, 0].sum() > 0.5
         # rows run from the palm to the fingertip
         assert _row_centroid(high[:, cols, 0]) > _row_centroid(low[:, cols, 0]) + 8
+
+
+def test_finer_taxel_grid_resolves_more_contact_points():
+    coarse = Squeeze(_scene_xml(grid=(4, 4))).actuate(open_=False, steps=1500)
+    fine = Squeeze(_scene_xml(grid=(16, 16))).actuate(open_=False, steps=1500)
+    assert (coarse[:, :32, 0] > 0).sum() <= 16 < (fine[:, :32, 0] > 0).sum()
+    assert register_tactile_gripper((16, 16)).__name__ == "TactilePandaGripper_16x16"
 
 
 def test_reader_layout_is_rows_cols_channels():

@@ -126,3 +126,21 @@ def test_bad_action_shape_is_one_clear_error(env):
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"action has shape \(6,\); expected \(7,\)"):
         env.step(np.zeros(6))
+
+
+def test_policy_inputs_match_the_plain_panda_gripper(env):
+    """Before any contact, a pi0 sees the same images and state as on LIBERO's own Panda."""
+    plain = tasks.make_env("libero_90/58", tactile=False, image_size=IMAGE)
+    try:
+        tactile_obs, _ = env.reset(seed=5)
+        plain_obs, _ = plain.reset(seed=5)
+        assert "tactile" not in plain_obs
+        for key in ("image", "wrist_image", "state"):
+            np.testing.assert_array_equal(tactile_obs[key], plain_obs[key], err_msg=key)
+        for _ in range(5):
+            action = np.array([0.3, -0.2, -0.5, 0, 0, 0.1, -1.0])
+            tactile_obs, *_ = env.step(action)
+            plain_obs, *_ = plain.step(action)
+        np.testing.assert_allclose(tactile_obs["state"], plain_obs["state"], atol=1e-6)
+    finally:
+        plain.close()

@@ -1,0 +1,43 @@
+"""Each of the eight tactile LIBERO-90 tasks builds, resets and steps (cameras off).
+
+Task 58 is exercised in depth, with cameras, in test_tasks_libero.py; here
+every task is built once, without a renderer (about 30 s for the module).
+"""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("libero")
+
+import tasks  # noqa: E402
+from tasks.registry import TACTILE_LIBERO_90  # noqa: E402
+
+pytestmark = pytest.mark.libero
+
+
+@pytest.fixture(scope="module")
+def libero_90():
+    from libero.libero import benchmark
+
+    return benchmark.get_benchmark_dict()["libero_90"]()
+
+
+@pytest.mark.parametrize("task_id", list(TACTILE_LIBERO_90))
+def test_task_resets_and_steps_with_tactile_gripper(task_id, libero_90):
+    env = tasks.make_env(f"libero_90/{task_id}", tactile=True, images="never", seed=task_id)
+    try:
+        assert env.unwrapped.task_description == libero_90.get_task(task_id).language
+        obs, info = env.reset()
+        assert set(obs) == {"state", "tactile"} and env.observation_space.contains(obs)
+        assert not info["is_success"] and not obs["tactile"].any()
+        gripper = env.unwrapped.robosuite_env.robots[0].gripper
+        assert type(gripper).__name__ == "TactilePandaGripper"
+        rng = np.random.default_rng(task_id)
+        start = obs["state"].copy()
+        for _ in range(5):
+            obs, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, 7))
+            assert np.isfinite(obs["state"]).all() and np.isfinite(obs["tactile"]).all()
+            assert isinstance(reward, float) and not truncated
+        assert np.linalg.norm(obs["state"][:3] - start[:3]) > 1e-3, "the arm moved"
+    finally:
+        env.close()
