@@ -69,7 +69,7 @@ class VLADecoder:
             raise ValueError(f"policy type {cfg.type!r} does not sample from noise; accepted: {', '.join(SUPPORTED)}")
         if cfg.type == "diffusion" and cfg.noise_scheduler_type != "DDIM":
             raise ValueError(
-                f"Diffusion policy {name or ''!s} uses the {cfg.noise_scheduler_type} scheduler, which adds fresh "
+                f"Diffusion policy {name or '(unnamed)'} uses the {cfg.noise_scheduler_type} scheduler, which adds fresh "
                 "noise at every step, so its actions are not a function of the initial noise; steering needs "
                 '"noise_scheduler_type": "DDIM" in its config.json'
             )

@@ -24,6 +24,7 @@ import contextlib
 import functools
 import tempfile
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -54,34 +55,60 @@ def save_tiny_tokenizer(directory: Path) -> Path:
     return directory
 
 
-def _tiny_gemma(variant: str):
+@dataclass(frozen=True)
+class PI0Size:
+    """Sizes of a shrunk π0 (the real one: Gemma 2048/18 + expert 1024/18, SigLIP 1152/27).
+
+    Args:
+        width: Gemma and action-expert width.
+        depth: Gemma and action-expert layers.
+        vision_width: SigLIP width.
+        vision_layers: SigLIP layers.
+        vocab: Vocabulary size (the real one: 257152).
+    """
+
+    width: int = 64
+    depth: int = 1
+    vision_width: int = 32
+    vision_layers: int = 1
+    vocab: int = 512
+
+
+def _gemma(size: PI0Size, variant: str):
     from lerobot.policies.pi0.modeling_pi0 import GemmaConfig
 
-    return GemmaConfig(width=64, depth=1, mlp_dim=128, num_heads=2, num_kv_heads=1, head_dim=32)
+    heads = max(2, size.width // 128)
+    return GemmaConfig(width=size.width, depth=size.depth, mlp_dim=4 * size.width, num_heads=heads, num_kv_heads=1,
+                       head_dim=max(32, size.width // heads))
 
 
-def _tiny_paligemma(real_cls, config):
+def _paligemma(size: PI0Size, real_cls, config):
     v = config.vision_config
-    v.hidden_size, v.num_hidden_layers, v.num_attention_heads, v.intermediate_size = 32, 1, 2, 64
+    v.hidden_size, v.num_hidden_layers = size.vision_width, size.vision_layers
+    v.num_attention_heads, v.intermediate_size = max(2, size.vision_width // 64), 2 * size.vision_width
     v.projection_dim = config.text_config.hidden_size
-    config.text_config.vocab_size = 512
+    config.text_config.vocab_size = size.vocab
     return real_cls(config)
 
 
-def _tiny_gemma_config(real_factory, **kwargs):
-    return real_factory(**(kwargs | {"vocab_size": 512}))
+def _gemma_config(size: PI0Size, real_factory, **kwargs):
+    return real_factory(**(kwargs | {"vocab_size": size.vocab}))
 
 
 @contextlib.contextmanager
-def shrunk_pi0() -> Iterator[None]:
-    """Patches lerobot's π0 module so ``PI0Policy`` builds a ~1 M-parameter model."""
+def shrunk_pi0(size: PI0Size = PI0Size()) -> Iterator[None]:
+    """Patches lerobot's π0 module so ``PI0Policy`` builds a π0 of ``size`` (default ~1 M parameters).
+
+    Args:
+        size: The sizes; the same must be active when a saved model is loaded.
+    """
     from lerobot.policies.pi0 import modeling_pi0 as m
 
     mapping = dict(m.CONFIG_MAPPING.items())
-    mapping["gemma"] = functools.partial(_tiny_gemma_config, m.CONFIG_MAPPING["gemma"])
+    mapping["gemma"] = functools.partial(_gemma_config, size, m.CONFIG_MAPPING["gemma"])
     saved = (m.get_gemma_config, m.PaliGemmaForConditionalGenerationWithPiGemma, m.CONFIG_MAPPING)
-    m.get_gemma_config = _tiny_gemma
-    m.PaliGemmaForConditionalGenerationWithPiGemma = functools.partial(_tiny_paligemma, saved[1])
+    m.get_gemma_config = functools.partial(_gemma, size)
+    m.PaliGemmaForConditionalGenerationWithPiGemma = functools.partial(_paligemma, size, saved[1])
     m.CONFIG_MAPPING = mapping
     try:
         yield
@@ -109,13 +136,17 @@ def _stats() -> dict[str, dict[str, torch.Tensor]]:
     }
 
 
-def build_tiny_pi0(directory: Path, tokenizer_dir: Path, image_size: int = 28) -> Path:
+def build_tiny_pi0(
+    directory: Path, tokenizer_dir: Path, image_size: int = 28, size: PI0Size = PI0Size(), num_inference_steps: int = 2
+) -> Path:
     """Builds a small random π0 with LIBERO features and saves it like a checkpoint.
 
     Args:
         directory: Output directory (policy + processors).
         tokenizer_dir: A tokenizer directory from :func:`save_tiny_tokenizer`.
         image_size: Side of the policy's (square) image resolution.
+        size: Model sizes (load it under ``shrunk_pi0(size)``).
+        num_inference_steps: Flow-matching steps (π0's default: 10).
     """
     from lerobot.policies.pi0 import PI0Config, PI0Policy
     from lerobot.policies.pi0 import processor_pi0
@@ -124,9 +155,9 @@ def build_tiny_pi0(directory: Path, tokenizer_dir: Path, image_size: int = 28) -
     inputs, outputs = _libero_features(image_size)
     cfg = PI0Config(
         input_features=inputs, output_features=outputs, image_resolution=(image_size, image_size),
-        num_inference_steps=2, device="cpu", tokenizer_max_length=16,
+        num_inference_steps=num_inference_steps, device="cpu", tokenizer_max_length=16,
     )
-    with shrunk_pi0():
+    with shrunk_pi0(size):
         torch.manual_seed(0)
         policy = PI0Policy(cfg)
     local_tok = functools.partial(TokenizerProcessorStep, tokenizer_name=str(tokenizer_dir))
