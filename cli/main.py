@@ -13,8 +13,10 @@ import sys
 
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "bench-learner": ("cli.bench_learner", "time one MaxInfoSAC update at the paper's sizes"),
+    "train": ("cli.train", "train a steering head on a tactile LIBERO task (DSRL, TacEx bonus, baselines)"),
     "eval": ("cli.eval", "success rate of a LeRobot VLA on a tactile LIBERO task, Gaussian or steered noise"),
+    "explore": ("cli.explore", "reward-free TacEx exploration runs (and random / DrQ baselines) in the exploration scenes"),
+    "offline": ("cli.offline", "relabel frozen exploration buffers with pick-and-place reward, train SAC offline, plot"),
     "push": ("cli.push", "upload a trained steering head to the Hugging Face Hub"),
 }
 

@@ -196,7 +196,8 @@ class MaxInfoSACLearner(SACLearner):
             raise ValueError(f"--weights {weights} weight the {', '.join(missing)} modality, which this learner "
                              f"does not observe; observed modalities: {sorted(dims)}")
         dyn = cfg.dynamics
-        self.dynamics = EnsembleDynamics(self.encoder.out_dim, action_dim, dims, dyn).to(device)
+        self.dynamics = EnsembleDynamics(self.encoder.out_dim, action_dim, self.target_dims(), dyn).to(device)
+        self.bonus_enabled = True  # explore-then-exploit switches the bonus off
         self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
         self.log_lambda = nn.Parameter(torch.tensor(math.log(dyn.init_lambda), device=device))
         self.lambda_opt = torch.optim.Adam([self.log_lambda], lr=dyn.lambda_lr)
@@ -223,10 +224,23 @@ class MaxInfoSACLearner(SACLearner):
         sigmas = modality_disagreement(self.dynamics(s, a))
         return weighted_disagreement(sigmas, self.weights) / self.bonus_scale.clamp_min(1e-8), sigmas
 
-    def next_bonus(self, s2: torch.Tensor, a2: torch.Tensor) -> torch.Tensor:
+    def target_dims(self) -> dict[str, int]:
+        """Modality -> size of the dynamics model's next-state prediction target."""
+        return dict(self.encoder.dims)
+
+    def prediction_targets(self, batch: Batch, next_feats: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Modality -> next-state target (B, dim): the encoded next observation."""
+        return next_feats
+
+    def next_bonus(self, s2: torch.Tensor, a2: torch.Tensor) -> torch.Tensor | None:
+        if not self.bonus_enabled:
+            return None
         return self.lam.detach() * self.disagreement(s2, a2)[0]
 
-    def actor_bonus(self, s: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, dict]:
+    def actor_bonus(self, s: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor | None, dict]:
+        if not self.bonus_enabled:
+            self._last_info_gain = None
+            return None, {}
         gain, sigmas = self.disagreement(s, a)
         self._update_bonus_scale(weighted_disagreement(sigmas, self.weights).detach().mean())
         with torch.no_grad():
@@ -244,13 +258,15 @@ class MaxInfoSACLearner(SACLearner):
         self.bonus_scale_count += 1
 
     def extra_updates(self, batch: Batch, s: torch.Tensor, next_feats: dict[str, torch.Tensor]) -> dict[str, float]:
-        gain, target_gain = self._last_info_gain
-        l_loss, info = losses.info_gain_temperature_loss(self.log_lambda, gain, target_gain)
-        self.lambda_opt.zero_grad(set_to_none=True)
-        l_loss.backward()
-        self.lambda_opt.step()
+        info: dict[str, float] = {}
+        if self._last_info_gain is not None:
+            gain, target_gain = self._last_info_gain
+            l_loss, info = losses.info_gain_temperature_loss(self.log_lambda, gain, target_gain)
+            self.lambda_opt.zero_grad(set_to_none=True)
+            l_loss.backward()
+            self.lambda_opt.step()
 
-        targets = self.dynamics.targets(next_feats, batch.rewards)
+        targets = self.dynamics.targets(self.prediction_targets(batch, next_feats), batch.rewards)
         self.dynamics.normalizer.update(targets)
         preds = torch.cat(list(self.dynamics(s, batch.actions).values()), dim=-1)
         d_loss, d_info = losses.dynamics_loss(preds, self.dynamics.normalizer.normalize(targets))
@@ -268,6 +284,35 @@ class MaxInfoSACLearner(SACLearner):
         return {**super().describe(), "weights": str(self.weights)}
 
 
+class SummedTaxelMaxInfoSACLearner(MaxInfoSACLearner):
+    """MaxInfoSAC whose tactile prediction target is the summed taxel signal.
+
+    The ensemble predicts symlog(sum of the next map's normal forces), one
+    number instead of the spatial tactile features, so its disagreement
+    carries no contact-location information: the paper's summed-taxel
+    disagreement control.
+    """
+
+    kind = "summed_taxel_maxinfosac"
+
+    def target_dims(self) -> dict[str, int]:
+        if self.spec.tactile_shape is None:
+            raise ValueError("the summed-taxel disagreement needs tactile observations; add a tactile map to the spec")
+        return {**self.encoder.dims, "tactile": 1}
+
+    def prediction_targets(self, batch: Batch, next_feats: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return {**next_feats, "tactile": summed_taxels(batch.next_obs.tactile)[:, None]}
+
+
+def summed_taxels(tactile: torch.Tensor) -> torch.Tensor:
+    """symlog of the summed normal force of a (B, H, W, 3) map (channel 0 is normal), shape (B,)."""
+    total = tactile[..., 0].clamp_min(0).flatten(1).sum(-1)
+    return torch.log1p(total)
+
+
+LEARNERS = {cls.kind: cls for cls in (SACLearner, MaxInfoSACLearner, SummedTaxelMaxInfoSACLearner)}
+
+
 def load_learner(path: str | Path, device: str | torch.device = "cpu") -> SACLearner:
     """Builds the learner a checkpoint describes and loads it.
 
@@ -281,9 +326,10 @@ def load_learner(path: str | Path, device: str | torch.device = "cpu") -> SACLea
     desc = meta["learner"]
     spec = ObservationSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in desc["spec"].items()})
     cfg = from_dict(LearnerConfig, desc["config"])
-    if desc["kind"] == "maxinfosac":
-        learner = MaxInfoSACLearner(spec, desc["action_dim"], parse_weights(desc["weights"]), cfg, device)
+    cls = LEARNERS[desc["kind"]]
+    if "weights" in desc:
+        learner = cls(spec, desc["action_dim"], parse_weights(desc["weights"]), cfg, device)
     else:
-        learner = SACLearner(spec, desc["action_dim"], cfg, device)
+        learner = cls(spec, desc["action_dim"], cfg, device)
     learner.load(path)
     return learner

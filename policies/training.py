@@ -1,0 +1,176 @@
+"""``tacex-dsrl train`` as a Python call: DSRL on a tactile LIBERO task, end to end.
+
+Validates everything (task, weights, variant, run directory, a resumed run's
+config) before anything is written, loads the frozen VLA and the task, runs
+``tacex_dsrl.dsrl.train_dsrl``, and writes the run outputs:
+
+* ``config.json``: the resolved configuration;
+* ``metrics.jsonl``: evaluation (success rate against env steps) and episode records;
+* ``tensorboard/``: TensorBoard events;
+* ``checkpoints/``: the latest checkpoint (safetensors: networks, optimizers,
+  alpha/lambda, replay buffer, RNG states; JSON counters), ``latest.json`` pointing at it;
+* ``steering_head/``: the final steering head in the Hub-ready format;
+* ``summary.json``: final return, normalized AUC, final success rate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from policies.dsrl import make_variant
+from tacex_dsrl.checkpoint import atomic_write
+from tacex_dsrl.config import LearnerConfig, to_dict
+from tacex_dsrl.dsrl import DSRLConfig, RunDir, run_summary, train_dsrl
+from tacex_dsrl.weights import parse_weights
+
+DEFAULT_POLICY = "lerobot/pi0_libero_finetuned"  # LeRobot's π0 fine-tuned on LIBERO
+
+
+@dataclass(frozen=True)
+class TrainRequest:
+    """One training run as the CLI describes it.
+
+    Args:
+        task: ``"libero_90/58"`` or a bare id.
+        variant: A name from ``policies.dsrl.VARIANTS``.
+        weights: ``"omega_v,omega_iota,omega_z"`` for the MaxInfoSAC family (None: the variant's default).
+        policy: The frozen VLA, Hub repo id or local directory.
+        out: Run directory.
+        resume: Continue the run in ``out`` from its latest checkpoint.
+        noise: ``"tiled"`` or ``"full"``.
+        tokenizer: Local tokenizer directory for the VLA (offline use).
+        explore_steps: Explore-then-exploit: env steps without task reward.
+        max_episode_steps: Episode truncation (None: the task's 400).
+    """
+
+    task: str = "libero_90/58"
+    variant: str = "dsrl-tacex"
+    weights: str | None = None
+    policy: str = DEFAULT_POLICY
+    out: str = "runs/train"
+    resume: bool = False
+    noise: str = "tiled"
+    tokenizer: str | None = None
+    explore_steps: int = 100_000
+    max_episode_steps: int | None = None
+
+
+def resolved_config(req: TrainRequest, learner_cfg: LearnerConfig, cfg: DSRLConfig) -> dict[str, Any]:
+    """The JSON config a run is identified by (``--resume`` must match it).
+
+    Args:
+        req: The request (``resume`` and ``out`` are not part of the identity).
+        learner_cfg: Learner configuration.
+        cfg: Run schedule.
+    """
+    import tasks
+
+    weights = None if req.weights is None else str(parse_weights(req.weights))
+    variant = make_variant(req.variant, None if weights is None else parse_weights(weights), explore_steps=req.explore_steps)
+    request = {k: v for k, v in dataclasses.asdict(req).items() if k not in ("out", "resume")}
+    request["task"] = f"libero_90/{tasks.parse_task_name(req.task)}"
+    return {"request": request, "variant": variant.describe(), "learner": to_dict(learner_cfg), "run": to_dict(cfg)}
+
+
+def check_run_dir(out: Path, config: dict[str, Any], resume: bool) -> None:
+    """Refuses to overwrite a run, or to resume one written with another config.
+
+    Args:
+        out: Run directory.
+        config: The resolved config of this request.
+        resume: Whether the request resumes.
+
+    Raises:
+        ValueError: One sentence naming the problem and what to do.
+    """
+    saved = out / "config.json"
+    if not resume:
+        if out.exists() and any(out.iterdir()):
+            raise ValueError(f"run directory {str(out)!r} is not empty; pass --resume {out} to continue it, or a new --out")
+        return
+    if not saved.is_file():
+        raise ValueError(f"--resume {str(out)!r} holds no run (no config.json); start it without --resume")
+    theirs = json.loads(saved.read_text())
+    diffs = sorted(_diff(theirs, json.loads(json.dumps(config))))
+    if diffs:
+        raise ValueError(f"--resume {str(out)!r} was written with another config (differs in {', '.join(diffs[:4])}); "
+                         "resume with the same options or start a new --out")
+    if RunDir(out).latest() is None:
+        raise ValueError(f"--resume {str(out)!r} has no checkpoint yet; start it again without --resume in a new --out")
+
+
+def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        keys = set(a) | set(b)
+        return [d for k in keys for d in _diff(a.get(k), b.get(k), f"{prefix}{k}.")]
+    return [] if a == b else [prefix.rstrip(".")]
+
+
+def train(req: TrainRequest, learner_cfg: LearnerConfig = LearnerConfig(), cfg: DSRLConfig = DSRLConfig(), progress: bool = True) -> dict:
+    """Runs (or resumes) a DSRL training run; returns its summary.
+
+    Args:
+        req: Task, variant, weights, policy, run directory.
+        learner_cfg: Learner configuration (paper defaults).
+        cfg: Run schedule (steps, evaluation, seed, device).
+        progress: Show a progress bar.
+
+    Raises:
+        ValueError: Bad task, weights, variant, run directory or resumed config.
+        FileNotFoundError: The policy cannot be found or downloaded.
+        tacex_dsrl.dsrl.TrainingDiverged: A loss became NaN or Inf.
+    """
+    import tasks
+    from policies.evaluation import decoder_image_size
+    from policies.vla import load_decoder
+
+    config = resolved_config(req, learner_cfg, cfg)
+    out = Path(req.out)
+    check_run_dir(out, config, req.resume)
+    weights = None if req.weights is None else parse_weights(req.weights)
+    variant = make_variant(req.variant, weights, explore_steps=req.explore_steps)
+    decoder = load_decoder(req.policy, device=cfg.device, tokenizer=req.tokenizer)
+    noise_space = decoder.noise_space(req.noise, learner_cfg.sac.action_magnitude)
+    kwargs = {} if req.max_episode_steps is None else {"max_episode_steps": req.max_episode_steps}
+    env = tasks.make_env(config["request"]["task"], tactile=True, image_size=decoder_image_size(decoder), seed=cfg.seed, **kwargs)
+    decoder.instruction = env.unwrapped.task_description
+    out.mkdir(parents=True, exist_ok=True)
+    if not req.resume:
+        atomic_write(out / "config.json", lambda tmp: Path(tmp).write_text(json.dumps(config, indent=2)))
+    try:
+        learner, state = train_dsrl(env, decoder, noise_space, variant, learner_cfg, cfg, out, req.resume, progress)
+    finally:
+        env.close()
+    summary = run_summary(state, cfg.total_env_steps)
+    save_head(learner, noise_space, learner_cfg, out / "steering_head", config, state)
+    atomic_write(out / "summary.json", lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2)))
+    return summary
+
+
+def save_head(learner, noise_space, learner_cfg: LearnerConfig, directory: Path, config: dict, state) -> Path:
+    """Saves the learner's encoder + actor as a Hub-ready steering head.
+
+    Args:
+        learner: The trained learner.
+        noise_space: Its noise action space.
+        learner_cfg: Learner configuration (encoder and actor sizes).
+        directory: Target directory.
+        config: The run's resolved config (for the model card).
+        state: Final run counters (evaluations, env steps).
+    """
+    from policies.steering_head import HeadInfo, SteeringHead
+
+    last = state.evals[-1] if state.evals else {}
+    info = HeadInfo(
+        base_policy=config["request"]["policy"], task=config["request"]["task"],
+        weights=config["variant"].get("weights", "0,0,0"), training_steps=state.env_step,
+        success_rate=last.get("success_rate"), success_stderr=last.get("success_stderr"), episodes=last.get("episodes"),
+    )
+    head = SteeringHead(learner.spec, noise_space, learner_cfg.encoder, learner_cfg.sac, info)
+    head.encoder.load_state_dict(learner.encoder.state_dict())
+    head.actor.load_state_dict(learner.actor.state_dict())
+    return head.save_pretrained(directory)

@@ -1,0 +1,385 @@
+"""The online diffusion-steering (DSRL) training loop.
+
+Every ``query_frequency`` env steps the steering learner reads the learner
+observation s (64x64 agent view, proprio state, tactile map for tactile
+variants) and picks the noise w; the frozen decoder turns (observation, w)
+into an action chunk; its first ``query_frequency`` actions run; the chunk
+transition (s, w, r, s') is stored with discount gamma**k. After the warm-up
+(counted in env steps) each transition is followed by ``utd`` updates.
+
+This module knows neither the task nor the VLA: it takes a gymnasium env
+(dict observations with ``image``, ``state`` and, for tactile variants,
+``tactile``; ``env.unwrapped.request_images()`` asks for fresh images on the
+next step), a decoder with ``decode(observation, noise)``, a noise space with
+``dim`` and ``to_noise(w)``, and a variant (``DSRLVariant``) that builds the
+learner and shapes rewards.
+
+Checkpoints are taken at episode boundaries, so a resumed run restarts from
+an env reset with the seed the uninterrupted run would use, and reproduces
+it: every random stream (torch, the warm-up sampler, the replay sampler) is
+saved. What can still differ is floating-point summation order in parallel
+CPU/GPU kernels; with ``torch.use_deterministic_algorithms`` and one thread
+the runs here matched exactly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from tacex_dsrl.checkpoint import atomic_write, load_tensors, save_tensors
+from tacex_dsrl.config import LearnerConfig
+from tacex_dsrl.learner import SACLearner
+from tacex_dsrl.replay import ReplayBuffer, chunk_return
+from tacex_dsrl.summary import final_return, normalized_auc
+from tacex_dsrl.types import Batch, Observation, ObservationSpec
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss became NaN or Inf; the last good checkpoint is left in place."""
+
+
+class DSRLVariant(Protocol):
+    """What the loop needs from a steering method (see ``policies.dsrl``)."""
+
+    name: str
+
+    def spec(self, image_size: int, state_dim: int, tactile_shape: tuple[int, int, int] | None) -> ObservationSpec: ...
+
+    def make_learner(self, spec: ObservationSpec, action_dim: int, cfg: LearnerConfig, device: str) -> SACLearner: ...
+
+    def intrinsic_reward(self, tactile_peak: np.ndarray | None) -> float: ...
+
+    def prepare_batch(self, batch: Batch, learner: SACLearner, env_step: int) -> Batch: ...
+
+
+@dataclass(frozen=True)
+class DSRLConfig:
+    """The run schedule (the learner's own schedule is ``LearnerConfig.train``).
+
+    Args:
+        total_env_steps: Environment steps to train for (paper: 5e5 to 1e6).
+        eval_every: Env steps between evaluations.
+        eval_episodes: Episodes per evaluation (deterministic steering).
+        checkpoint_every: Env steps between checkpoints (taken at the next episode end).
+        replay_capacity: Chunk transitions kept.
+        image_size: Side of the learner's image (paper: 64).
+        seed: Run seed: network init, episode seeds, samplers.
+        device: Torch device of the learner.
+        eval_seed: First reset seed of the evaluation episodes (fixed across evaluations).
+    """
+
+    total_env_steps: int = 500_000
+    eval_every: int = 10_000
+    eval_episodes: int = 10
+    checkpoint_every: int = 10_000
+    replay_capacity: int = 100_000
+    image_size: int = 64
+    seed: int = 0
+    device: str = "cpu"
+    eval_seed: int = 1_000_000
+
+
+@dataclass
+class RunState:
+    """Counters of a run, saved with every checkpoint."""
+
+    env_step: int = 0
+    episode: int = 0
+    transitions: int = 0
+    updates: int = 0
+    next_eval: int = 0
+    next_checkpoint: int = 0
+    evals: list[dict] = field(default_factory=list)
+
+
+def learner_observation(obs: dict[str, Any], spec: ObservationSpec) -> dict[str, np.ndarray]:
+    """The learner's view of an env observation: resized image, state, tactile.
+
+    Args:
+        obs: Env observation dict.
+        spec: The learner's modalities (image resized to ``spec.image_shape``).
+    """
+    import cv2
+
+    out = {}
+    if spec.image_shape is not None:
+        img = np.asarray(obs["image"])
+        h, w = spec.image_shape[:2]
+        out["image"] = img if img.shape[:2] == (h, w) else cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+    if spec.tactile_shape is not None:
+        out["tactile"] = np.asarray(obs["tactile"], dtype=np.float32)
+    if spec.state_dim:
+        out["state"] = np.asarray(obs["state"], dtype=np.float32)
+    return out
+
+
+def _as_batch(lobs: dict[str, np.ndarray], device: torch.device) -> Observation:
+    return Observation(**{k: torch.as_tensor(v)[None].to(device) for k, v in lobs.items()})
+
+
+def run_chunk(env, decoder, noise_space, obs: dict, w: np.ndarray, query_frequency: int) -> tuple[dict, list[float], bool, bool, dict]:
+    """Decodes one chunk from noise action w and executes its first ``query_frequency`` actions.
+
+    Args:
+        env: The env (images are requested for the chunk's last step).
+        decoder: Frozen VLA with ``decode(observation, noise)``.
+        noise_space: Maps w to the decoder's noise.
+        obs: Current env observation.
+        w: Steering action, (noise_space.dim,).
+        query_frequency: Actions executed per chunk.
+
+    Returns:
+        (next obs, per-step rewards, terminated, truncated, last info).
+    """
+    noise = noise_space.to_noise(torch.as_tensor(w, dtype=torch.float32)[None])
+    chunk = decoder.decode(obs, noise)[0, :query_frequency].double().numpy()
+    rewards: list[float] = []
+    terminated = truncated = False
+    info: dict = {}
+    for k, action in enumerate(chunk):
+        if k == len(chunk) - 1:
+            env.unwrapped.request_images()
+        obs, reward, terminated, truncated, info = env.step(action)
+        rewards.append(float(reward))
+        if terminated or truncated:
+            break
+    return obs, rewards, bool(terminated), bool(truncated), info
+
+
+def evaluate_steering(env, decoder, noise_space, learner: SACLearner, spec: ObservationSpec, episodes: int, seed: int, query_frequency: int) -> dict:
+    """Success rate of deterministic steering over ``episodes`` episodes.
+
+    Args:
+        env: The env.
+        decoder: The frozen VLA.
+        noise_space: The steering action space.
+        learner: Its actor's mean picks w.
+        spec: The learner's modalities.
+        episodes: Number of episodes; episode i resets with seed + i.
+        seed: First reset seed.
+        query_frequency: Actions executed per chunk.
+    """
+    successes = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        done, info = False, {}
+        while not done:
+            w = learner.act(_as_batch(learner_observation(obs, spec), learner.device), deterministic=True)[0].cpu().numpy()
+            obs, _, term, trunc, info = run_chunk(env, decoder, noise_space, obs, w, query_frequency)
+            done = term or trunc
+        successes.append(float(bool(info.get("is_success", False))))
+    p = float(np.mean(successes))
+    return {"success_rate": p, "success_stderr": math.sqrt(p * (1 - p) / episodes), "episodes": episodes}
+
+
+class RunDir:
+    """Files of one run: config, metrics, TensorBoard events, checkpoints.
+
+    Args:
+        path: The run directory.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.ckpts = self.path / "checkpoints"
+        self.metrics = self.path / "metrics.jsonl"
+
+    def latest(self) -> Path | None:
+        """The newest complete checkpoint directory, if any."""
+        pointer = self.ckpts / "latest.json"
+        if not pointer.is_file():
+            return None
+        return self.ckpts / json.loads(pointer.read_text())["checkpoint"]
+
+    def log(self, record: dict) -> None:
+        """Appends one JSON line to metrics.jsonl."""
+        with open(self.metrics, "a") as f:
+            f.write(json.dumps(record) + "\n")
+
+    def truncate_metrics(self, env_step: int) -> None:
+        """Drops metric lines written after ``env_step`` (the run resumes from there)."""
+        if not self.metrics.is_file():
+            return
+        keep = [line for line in self.metrics.read_text().splitlines() if json.loads(line)["env_step"] <= env_step]
+        atomic_write(self.metrics, lambda tmp: Path(tmp).write_text("".join(line + "\n" for line in keep)))
+
+
+def save_checkpoint(run: RunDir, learner: SACLearner, buffer: ReplayBuffer, state: RunState, rng: np.random.Generator) -> Path:
+    """Writes a checkpoint directory, then points ``latest.json`` at it atomically.
+
+    A kill at any moment leaves ``latest.json`` naming a complete checkpoint.
+
+    Args:
+        run: The run directory.
+        learner: Networks, optimizers, alpha/lambda.
+        buffer: The replay buffer (with its sampler state).
+        state: Run counters.
+        rng: The warm-up sampler.
+    """
+    name = f"step_{state.env_step:09d}"
+    target = run.ckpts / name
+    if target.exists():
+        shutil.rmtree(target)
+    target.mkdir(parents=True)
+    learner.save(target / "learner.safetensors")
+    buffer.save(target / "replay.safetensors")
+    rngs = {"torch": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        rngs["cuda"] = torch.cuda.get_rng_state()
+    save_tensors(target / "rng.safetensors", rngs, {"numpy": rng.bit_generator.state})
+    atomic_write(target / "state.json", lambda tmp: Path(tmp).write_text(json.dumps(dataclasses.asdict(state))))
+    previous = run.latest()
+    atomic_write(run.ckpts / "latest.json", lambda tmp: Path(tmp).write_text(json.dumps({"checkpoint": name})))
+    if previous is not None and previous != target and previous.exists():
+        shutil.rmtree(previous)
+    return target
+
+
+def load_checkpoint(ckpt: Path, learner: SACLearner, rng: np.random.Generator) -> tuple[ReplayBuffer, RunState]:
+    """Restores learner, RNG streams and counters; returns (buffer, state).
+
+    Args:
+        ckpt: A checkpoint directory written by ``save_checkpoint``.
+        learner: A learner built with the run's config.
+        rng: The warm-up sampler to restore.
+    """
+    learner.load(ckpt / "learner.safetensors")
+    buffer = ReplayBuffer.load(ckpt / "replay.safetensors")
+    rngs, meta = load_tensors(ckpt / "rng.safetensors")
+    torch.set_rng_state(rngs["torch"])
+    if "cuda" in rngs and torch.cuda.is_available():
+        torch.cuda.set_rng_state(rngs["cuda"])
+    rng.bit_generator.state = meta["numpy"]
+    return buffer, RunState(**json.loads((ckpt / "state.json").read_text()))
+
+
+def check_finite(info: dict[str, float], env_step: int, run: RunDir) -> None:
+    """Raises TrainingDiverged if any logged loss is NaN or Inf."""
+    bad = {k: v for k, v in info.items() if k.startswith("losses/") and not math.isfinite(v)}
+    if bad:
+        latest = run.latest()
+        where = f"the last good checkpoint is {latest}" if latest else "no checkpoint was written yet"
+        key, value = next(iter(bad.items()))
+        raise TrainingDiverged(f"{key} became {value} at env step {env_step}; training stopped and {where}")
+
+
+def train_dsrl(env, decoder, noise_space, variant: DSRLVariant, learner_cfg: LearnerConfig, cfg: DSRLConfig,
+               run_dir: str | Path, resume: bool = False, progress: bool = True) -> tuple[SACLearner, RunState]:
+    """Runs (or resumes) online diffusion steering; returns the learner and final counters.
+
+    Args:
+        env: The task env (see the module docstring).
+        decoder: The frozen VLA.
+        noise_space: Steering action space (``dim``, ``to_noise``, ``magnitude``).
+        variant: The steering method.
+        learner_cfg: Learner configuration (paper defaults).
+        cfg: Run schedule.
+        run_dir: Where metrics, TensorBoard events and checkpoints go.
+        resume: Continue from the run directory's latest checkpoint.
+        progress: Show a progress bar.
+
+    Raises:
+        TrainingDiverged: A loss became NaN or Inf.
+    """
+    from torch.utils.tensorboard import SummaryWriter
+    from tqdm import tqdm
+
+    run, tcfg = RunDir(run_dir), learner_cfg.train
+    obs0, _ = env.reset(seed=cfg.seed)
+    tactile_shape = tuple(obs0["tactile"].shape) if "tactile" in obs0 else None
+    spec = variant.spec(cfg.image_size, int(np.asarray(obs0["state"]).shape[0]), tactile_shape)
+    torch.manual_seed(cfg.seed)
+    learner = variant.make_learner(spec, noise_space.dim, learner_cfg, cfg.device)
+    rng = np.random.default_rng(cfg.seed)
+    buffer, state = ReplayBuffer(spec, noise_space.dim, cfg.replay_capacity, seed=cfg.seed), RunState()
+    ckpt = run.latest() if resume else None
+    if ckpt is not None:
+        buffer, state = load_checkpoint(ckpt, learner, rng)
+        run.truncate_metrics(state.env_step)
+    writer = SummaryWriter(str(run.path / "tensorboard"), purge_step=state.env_step if ckpt else None)
+    bar = tqdm(total=cfg.total_env_steps, initial=state.env_step, disable=not progress, unit="step", dynamic_ncols=True)
+    start, start_step = time.perf_counter(), state.env_step
+    while state.env_step < cfg.total_env_steps:
+        if state.env_step >= state.next_eval:
+            record = evaluate_steering(env, decoder, noise_space, learner, spec, cfg.eval_episodes, cfg.eval_seed, tcfg.query_frequency)
+            record.update(env_step=state.env_step, kind="eval")
+            state.evals.append(record)
+            state.next_eval += cfg.eval_every
+            run.log(record)
+            writer.add_scalar("eval/success_rate", record["success_rate"], state.env_step)
+        ep_return, ep_success = train_episode(env, decoder, noise_space, variant, learner, buffer, spec, state, rng, tcfg, cfg, run, writer, bar)
+        run.log({"kind": "episode", "env_step": state.env_step, "episode": state.episode, "return": ep_return, "is_success": ep_success})
+        last = state.evals[-1]["success_rate"] if state.evals else float("nan")
+        bar.set_postfix(steps_per_s=f"{(state.env_step - start_step) / (time.perf_counter() - start):.1f}", success=f"{last:.2f}")
+        if state.env_step >= state.next_checkpoint:
+            state.next_checkpoint = state.env_step + cfg.checkpoint_every
+            save_checkpoint(run, learner, buffer, state, rng)
+    bar.close()
+    final = evaluate_steering(env, decoder, noise_space, learner, spec, cfg.eval_episodes, cfg.eval_seed, tcfg.query_frequency)
+    final.update(env_step=state.env_step, kind="eval")
+    state.evals.append(final)
+    run.log(final)
+    writer.add_scalar("eval/success_rate", final["success_rate"], state.env_step)
+    writer.close()
+    save_checkpoint(run, learner, buffer, state, rng)
+    return learner, state
+
+
+def train_episode(env, decoder, noise_space, variant, learner, buffer, spec, state, rng, tcfg, cfg, run, writer, bar) -> tuple[float, bool]:
+    """One training episode: query, execute, store, update. Returns (return, success)."""
+    obs, _ = env.reset(seed=cfg.seed * 1_000_003 + state.episode)
+    lobs, done, ep_return, info = learner_observation(obs, spec), False, 0.0, {}
+    magnitude = noise_space.magnitude
+    while not done:
+        if state.env_step < tcfg.warmup_steps:
+            w = (magnitude * np.tanh(rng.standard_normal(noise_space.dim))).astype(np.float32)
+        else:
+            w = learner.act(_as_batch(lobs, learner.device))[0].cpu().numpy()
+        obs, rewards, terminated, truncated, info = run_chunk(env, decoder, noise_space, obs, w, tcfg.query_frequency)
+        state.env_step += len(rewards)
+        bar.update(len(rewards))
+        reward, discount = chunk_return(rewards, tcfg.discount)
+        reward += variant.intrinsic_reward(info.get("tactile_peak"))
+        next_lobs = learner_observation(obs, spec)
+        buffer.add(lobs, w, reward, discount, terminated, next_lobs)
+        state.transitions += 1
+        lobs, ep_return, done = next_lobs, ep_return + sum(rewards), terminated or truncated
+        if state.env_step >= tcfg.warmup_steps:
+            for _ in range(tcfg.utd):
+                batch = variant.prepare_batch(buffer.sample(tcfg.batch_size, learner.device), learner, state.env_step)
+                update_info = learner.update(batch)
+                state.updates += 1
+                check_finite(update_info, state.env_step, run)
+            for key, value in update_info.items():
+                writer.add_scalar(key, value, state.env_step)
+    state.episode += 1
+    return ep_return, bool(info.get("is_success", False))
+
+
+def run_summary(state: RunState, total_env_steps: int) -> dict:
+    """The paper's per-run figures from the evaluation curve.
+
+    Args:
+        state: Final run counters with the evaluation history.
+        total_env_steps: The run's horizon.
+    """
+    steps = [e["env_step"] for e in state.evals]
+    rates = [e["success_rate"] for e in state.evals]
+    return {
+        "final_return": final_return(steps, rates, total_env_steps),
+        "normalized_auc": normalized_auc(steps, rates, total_env_steps),
+        "final_success_rate": rates[-1] if rates else None,
+        "env_steps": state.env_step,
+        "gradient_steps": state.updates,
+        "evals": state.evals,
+    }
