@@ -211,11 +211,12 @@ class TactileLiberoEnv(gym.Env):
             raise ValueError(f"init_state_id {state_id} is not in [0, {len(self._init_states) - 1}]")
         self._reset_sim(self._init_states[state_id])
         self._steps = 0
-        obs = self._observation(render=self.images != "never")
+        if self._peak is not None:
+            self._peak.clear()  # the settle steps are not part of the episode
+        obs, peak = self._observation(render=self.images != "never")
         info = {"is_success": False, "init_state_id": state_id, "images_fresh": self.images != "never"}
         if self.tactile:
-            info["tactile_peak"] = obs["tactile"].copy()
-            self._peak.clear()
+            info["tactile_peak"] = peak
         return obs, info
 
     def step(self, action: np.ndarray):
@@ -233,13 +234,11 @@ class TactileLiberoEnv(gym.Env):
         self._raw, reward, _, _ = self._env.step(action)
         self._steps += 1
         render = self.images == "always" or (self.images == "on_request" and self._images_requested)
-        obs = self._observation(render=render)
+        obs, peak = self._observation(render=render)
         success = bool(self._env._check_success())
         info = {"is_success": success, "images_fresh": render}
         if self.tactile:
-            info["tactile_peak"] = self._peak.peak.copy()
-            if render:
-                self._peak.clear()
+            info["tactile_peak"] = peak
         truncated = self._steps >= self.max_episode_steps and not success
         return obs, float(reward), success, truncated, info
 
@@ -313,8 +312,6 @@ class TactileLiberoEnv(gym.Env):
             self._bind_tactile()
         for _ in range(NUM_STEPS_WAIT):
             self._raw, _, _, _ = self._env.step(DUMMY_ACTION)
-            if self.tactile:
-                self._peak.update(self.read_tactile())
         for robot in self._env.robots:
             robot.controller.use_delta = True
 
@@ -326,21 +323,21 @@ class TactileLiberoEnv(gym.Env):
         self._tactile_reader = TouchGridReader(self.sim.model._model, names, SENSOR_SIZE)
         self._peak = PeakTracker(TACTILE_SHAPE)
 
-    def _observation(self, render: bool) -> dict[str, np.ndarray]:
+    def _observation(self, render: bool) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
         raw = self._raw
         state = np.concatenate(
             [raw["robot0_eef_pos"], quat_to_axis_angle(raw["robot0_eef_quat"]), raw["robot0_gripper_qpos"]]
         ).astype(np.float32)
-        obs = {"state": state}
+        obs, peak = {"state": state}, None
+        if self.tactile:
+            obs["tactile"] = self.read_tactile()
+            self._peak.update(obs["tactile"])
+            peak = self._peak.peak.copy()  # before a render clears it
         if self.images != "never":
             if render:
                 self.render_images()
-            obs.update({key: frame for key, frame in self._frames.items()})
-        if self.tactile:
-            tactile = self.read_tactile()
-            self._peak.update(tactile)
-            obs["tactile"] = tactile
-        return obs
+            obs.update(self._frames)
+        return obs, peak
 
     def _render_camera(self, camera: str) -> np.ndarray:
         from robosuite.macros import IMAGE_CONVENTION

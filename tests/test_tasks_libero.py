@@ -104,10 +104,20 @@ def test_scripted_grasp_on_the_ketchup(env):
     assert left.sum() > 1.0 and right.sum() > 1.0, "closing on the ketchup presses both pads"
     assert obs["state"][6] > 0.005, "the fingers stopped on the ketchup, not closed"
     grasped = obs["tactile"].copy()
-    for _ in range(10):
+    env.unwrapped.render_images()  # a policy query: the peak starts afresh
+    readings = []
+    for i in range(10):
+        if i == 9:
+            env.unwrapped.request_images()
         obs, _, _, _, info = env.step(np.array([0, 0, 1.0, 0, 0, 0, 1.0]))
-    assert np.all(np.abs(info["tactile_peak"]) >= np.abs(obs["tactile"]))
+        readings.append(obs["tactile"])
+    stack = np.stack(readings)
+    expected = np.take_along_axis(stack, np.abs(stack).argmax(0)[None], 0)[0]
+    np.testing.assert_array_equal(info["tactile_peak"], expected)
+    assert info["images_fresh"]
     assert obs["tactile"][..., 0].sum() > 1.0 and not np.array_equal(obs["tactile"], grasped)
+    obs, _, _, _, info = env.step(np.array([0, 0, 0, 0, 0, 0, 1.0]))
+    np.testing.assert_array_equal(info["tactile_peak"], obs["tactile"])  # cleared by the render
     obs = _hold(env, -1.0, 15)
     assert not obs["tactile"].any(), "opening again returns to zero"
 
@@ -144,3 +154,33 @@ def test_policy_inputs_match_the_plain_panda_gripper(env):
         np.testing.assert_allclose(tactile_obs["state"], plain_obs["state"], atol=1e-6)
     finally:
         plain.close()
+
+
+def test_renders_hide_touch_grid_markers_and_keep_readings(env):
+    """touch_grid draws a box per touched taxel into any scene; policy images must not show them."""
+    import mujoco
+
+    obs, _ = env.reset(seed=0)
+    ketchup = env.unwrapped.sim.data.body_xpos[env.unwrapped.robosuite_env.obj_body_id["ketchup_1"]].copy()
+    obs = _move_to(env, obs, ketchup + [0, 0, 0.10], -1.0, 60)
+    obs = _move_to(env, obs, ketchup + [0, 0, 0.01], -1.0, 60)
+    obs = _hold(env, 1.0, 15)
+    assert obs["tactile"][..., 0].sum() > 1.0
+    sim = env.unwrapped.sim
+    context = sim._render_context_offscreen
+
+    def scene_geoms() -> int:
+        mujoco.mjv_updateScene(
+            sim.model._model, sim.data._data, context.vopt, context.pert, context.cam,
+            mujoco.mjtCatBit.mjCAT_ALL, context.scn,
+        )
+        return context.scn.ngeom
+
+    with_markers = scene_geoms()
+    with env.unwrapped._taxel_markers_hidden():
+        without = scene_geoms()
+    touched = int((obs["tactile"][..., 0] != 0).sum())
+    assert with_markers - without >= touched > 0
+    env.unwrapped.render_images()
+    np.testing.assert_array_equal(env.unwrapped.read_tactile(), obs["tactile"])
+    env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
