@@ -41,3 +41,22 @@ def test_task_resets_and_steps_with_tactile_gripper(task_id, libero_90):
         assert np.linalg.norm(obs["state"][:3] - start[:3]) > 1e-3, "the arm moved"
     finally:
         env.close()
+
+
+def test_hard_reset_rebuilds_the_model_with_its_sensors():
+    from gymnasium.utils.env_checker import check_env
+
+    from tasks.tactile_sensor import touch_grid_config
+
+    env = tasks.make_env("libero_90/20", tactile=True, images="never", hard_reset=True)
+    try:
+        first, _ = env.reset(seed=4)
+        model_before = env.unwrapped.sim.model._model
+        again, _ = env.reset(seed=4)
+        assert env.unwrapped.sim.model._model is not model_before, "a hard reset compiles a new model"
+        assert touch_grid_config(env.unwrapped.sim.model._model, "gripper0_right_touch_grid")["size"] == "32 32"
+        for key in first:
+            np.testing.assert_array_equal(first[key], again[key], err_msg=key)
+        check_env(env.unwrapped, skip_render_check=True)
+    finally:
+        env.close()
