@@ -130,7 +130,8 @@ def report(runs: dict[str, list[dict[str, float]]], args: argparse.Namespace) ->
     print("tactile overhead (plain/tactile - 1): "
           + ", ".join(f"{p} {100 * v:+.1f}%" for p, v in overhead.items()) + "   (goal: total <= 10%)")
     cpu = {key: statistics.median(r["cpu_total"] for r in results) for key, results in runs.items()}
-    print(f"tactile overhead in process CPU time per episode: {100 * (cpu['tactile, no render'] / cpu['plain, no render'] - 1):+.1f}%"
+    cpu_overhead = cpu["tactile, no render"] / cpu["plain, no render"] - 1.0
+    print(f"tactile overhead in process CPU time per episode: {100 * cpu_overhead:+.1f}%"
           f"   ({cpu['tactile, no render']:.2f} s vs {cpu['plain, no render']:.2f} s)")
     speedup = sps[f"tactile, render every {QUERY_EVERY}"]["total"] / sps["tactile, render every step"]["total"]
     print(f"render-on-query speed-up (every {QUERY_EVERY} steps vs every step): {speedup:.2f}x   (goal >= 4x)")

@@ -152,43 +152,37 @@ def add_tactile_pad(
         raise ValueError(f"normal {normal} and up {up} must be orthogonal signed body axes")
     x_axis, y_axis = _site_axes(normal, up)
     half_x, half_y = np.abs(x_axis) @ half_extents, np.abs(y_axis) @ half_extents
-    n_axis = np.abs(normal)
-    geoms = []
-    rows, cols = geom_grid
-    # Cylinders along the normal, not boxes: box-box collisions make up to 8
-    # contacts per pair, a cylinder against anything convex makes one.
-    radius, thickness = min(half_x / cols, half_y / rows), float(n_axis @ half_extents)
-    for r in range(rows):
-        for c in range(cols):
-            offset = x_axis * half_x * ((2 * c + 1) / cols - 1) + y_axis * half_y * ((2 * r + 1) / rows - 1)
-            geom_name = f"{name}_taxel_{r}_{c}"
-            attrib = {"contype": _TAXEL_CONTYPE, "conaffinity": _TAXEL_CONAFFINITY, **(geom_attrib or {})}
-            attrib.update(
-                name=geom_name, type="cylinder", group="0", pos=_fmt(center + offset),
-                size=_fmt((radius, thickness)), zaxis=_fmt(normal),
-            )
-            ET.SubElement(body, "geom", attrib=attrib)
-            geoms.append(geom_name)
+    geoms = _add_taxel_geoms(body, name, center, half_extents, normal, (x_axis, y_axis), geom_grid, geom_attrib)
     standoff = _SITE_STANDOFF * max(half_x, half_y)
-    face = center + normal * (n_axis @ half_extents)
+    face = center + normal * (np.abs(normal) @ half_extents)
     site_name = f"{name}_tactile_site"
-    ET.SubElement(
-        body,
-        "site",
-        attrib={
-            "name": site_name,
-            "pos": _fmt(face - normal * standoff),
-            "xyaxes": _fmt(np.concatenate([x_axis, y_axis])),
-            "size": "0.001",
-            "group": "5",
-            "rgba": "0 0 0 0",
-        },
-    )
+    site = {"name": site_name, "pos": _fmt(face - normal * standoff), "size": "0.001", "group": "5"}
+    site.update(xyaxes=_fmt(np.concatenate([x_axis, y_axis])), rgba="0 0 0 0")
+    ET.SubElement(body, "site", attrib=site)
     sensor_name = f"{name}_touch_grid"
     if sensor_root is not None:
         fov = (math.degrees(math.atan(half_x / standoff)), math.degrees(math.atan(half_y / standoff)))
         add_touch_grid_sensor(sensor_root, sensor_name, site_name, sensor_size, fov)
     return TactilePad(sensor=sensor_name, site=site_name, geoms=tuple(geoms), size=tuple(sensor_size))
+
+
+def _add_taxel_geoms(body, name, center, half_extents, normal, axes, geom_grid, geom_attrib) -> list[str]:
+    x_axis, y_axis = axes
+    half_x, half_y = np.abs(x_axis) @ half_extents, np.abs(y_axis) @ half_extents
+    rows, cols = geom_grid
+    # Cylinders along the normal, not boxes: box-box collisions make up to 8
+    # contacts per pair, a cylinder against anything convex makes one.
+    radius, thickness = min(half_x / cols, half_y / rows), float(np.abs(normal) @ half_extents)
+    geoms = []
+    for r in range(rows):
+        for c in range(cols):
+            offset = x_axis * half_x * ((2 * c + 1) / cols - 1) + y_axis * half_y * ((2 * r + 1) / rows - 1)
+            attrib = {"contype": _TAXEL_CONTYPE, "conaffinity": _TAXEL_CONAFFINITY, **(geom_attrib or {})}
+            attrib.update(name=f"{name}_taxel_{r}_{c}", type="cylinder", group="0", pos=_fmt(center + offset))
+            attrib.update(size=_fmt((radius, thickness)), zaxis=_fmt(normal))
+            ET.SubElement(body, "geom", attrib=attrib)
+            geoms.append(attrib["name"])
+    return geoms
 
 
 def add_touch_grid_sensor(

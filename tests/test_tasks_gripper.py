@@ -45,7 +45,8 @@ class Squeeze:
     def __init__(self, xml: str):
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
-        self.reader = TouchGridReader(self.model, ["gripper0_left_touch_grid", "gripper0_right_touch_grid"], SENSOR_SIZE)
+        sensors = ["gripper0_left_touch_grid", "gripper0_right_touch_grid"]
+        self.reader = TouchGridReader(self.model, sensors, SENSOR_SIZE)
         for joint, q in (("gripper0_finger_joint1", 0.03), ("gripper0_finger_joint2", -0.03)):
             self.data.qpos[self.model.joint(joint).qposadr[0]] = q
         self.actuate(open_=True, steps=50)

@@ -48,7 +48,7 @@ def test_bad_env_arguments_fail_before_building(kwargs, fragment):
 
 
 def test_import_tasks_loads_no_simulator():
-    code = "import sys, tasks; heavy = [m for m in ('robosuite', 'libero', 'mujoco', 'torch') if m in sys.modules]; print(heavy)"
+    code = "import sys, tasks; print([m for m in ('robosuite', 'libero', 'mujoco', 'torch') if m in sys.modules])"
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
 
