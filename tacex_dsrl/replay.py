@@ -4,6 +4,10 @@ Images are stored as uint8, tactile force maps as float16 (half the bytes of
 float32; forces here stay far below float16's 65504 N range and keep three
 significant digits). Each transition carries its own discount gamma**k, so a
 chunk of k env steps is discounted by gamma**k.
+
+Optional named ``extras`` (float32 arrays of fixed shape per transition, e.g.
+privileged object positions for reward relabelling) are stored as
+``extras/<name>`` in the same file; they never enter a Batch.
 """
 
 from __future__ import annotations
@@ -42,10 +46,14 @@ class ReplayBuffer:
         action_dim: Size of the action.
         capacity: Maximum number of transitions kept.
         seed: Seed of the sampling generator.
+        extras: Name -> per-transition shape of extra float32 arrays to keep
+            (default none).
     """
 
-    def __init__(self, spec: ObservationSpec, action_dim: int, capacity: int, seed: int = 0) -> None:
+    def __init__(self, spec: ObservationSpec, action_dim: int, capacity: int, seed: int = 0,
+                 extras: dict[str, tuple[int, ...]] | None = None) -> None:
         self.spec, self.action_dim, self.capacity = spec, action_dim, capacity
+        self.extras = {name: tuple(shape) for name, shape in (extras or {}).items()}
         self.fields = {}
         for name, shape in self._shapes().items():
             for prefix in ("obs", "next_obs"):
@@ -53,6 +61,8 @@ class ReplayBuffer:
         self.fields["actions"] = np.zeros((capacity, action_dim), dtype=np.float32)
         for name in ("rewards", "discounts", "dones"):
             self.fields[name] = np.zeros((capacity,), dtype=np.float32)
+        for name, shape in self.extras.items():
+            self.fields[f"extras/{name}"] = np.zeros((capacity, *shape), dtype=np.float32)
         self.size = 0
         self.ptr = 0
         self.rng = np.random.default_rng(seed)
@@ -70,7 +80,8 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.size
 
-    def add(self, obs: dict, action: np.ndarray, reward: float, discount: float, done: bool, next_obs: dict) -> None:
+    def add(self, obs: dict, action: np.ndarray, reward: float, discount: float, done: bool, next_obs: dict,
+            extras: dict | None = None) -> None:
         """Stores one transition; the oldest is overwritten when full.
 
         Args:
@@ -80,7 +91,13 @@ class ReplayBuffer:
             discount: gamma**k for a transition of k env steps.
             done: True if the transition ended in a terminal state.
             next_obs: Same keys as ``obs``, for s'.
+            extras: Name -> array for each extra the buffer was built with.
+
+        Raises:
+            ValueError: If ``extras`` does not name exactly the buffer's extras.
         """
+        if set(extras or {}) != set(self.extras):
+            raise ValueError(f"this buffer stores extras {sorted(self.extras)}, got {sorted(extras or {})}")
         i = self.ptr
         for name in self._shapes():
             self.fields[f"obs/{name}"][i] = obs[name]
@@ -89,8 +106,20 @@ class ReplayBuffer:
         self.fields["rewards"][i] = reward
         self.fields["discounts"][i] = discount
         self.fields["dones"][i] = float(done)
+        for name, value in (extras or {}).items():
+            self.fields[f"extras/{name}"][i] = value
         self.ptr = (self.ptr + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
+
+    def extra(self, name: str) -> np.ndarray:
+        """The stored values of extra ``name`` for the filled part, (size, *shape).
+
+        Raises:
+            KeyError: If the buffer keeps no such extra.
+        """
+        if name not in self.extras:
+            raise KeyError(f"this buffer keeps no extra {name!r}; it keeps {sorted(self.extras)}")
+        return self.fields[f"extras/{name}"][: self.size]
 
     def sample(self, batch_size: int, device: str | torch.device = "cpu") -> Batch:
         """A uniformly sampled minibatch (with replacement) as a typed Batch.
@@ -120,6 +149,8 @@ class ReplayBuffer:
         tensors = {k: torch.from_numpy(np.ascontiguousarray(v[:n])) for k, v in self.fields.items()}
         meta = {"spec": dataclasses.asdict(self.spec), "action_dim": self.action_dim, "capacity": self.capacity,
                 "size": self.size, "ptr": self.ptr, "rng": self.rng.bit_generator.state}
+        if self.extras:
+            meta["extras"] = {name: list(shape) for name, shape in self.extras.items()}
         save_tensors(path, tensors, meta)
 
     @classmethod
@@ -127,7 +158,8 @@ class ReplayBuffer:
         """Reads a buffer written by ``save`` (no pickle involved)."""
         tensors, meta = load_tensors(path)
         spec = ObservationSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta["spec"].items()})
-        buf = cls(spec, meta["action_dim"], meta["capacity"])
+        extras = {name: tuple(shape) for name, shape in meta.get("extras", {}).items()}
+        buf = cls(spec, meta["action_dim"], meta["capacity"], extras=extras)
         for k, v in tensors.items():
             buf.fields[k][: len(v)] = v.numpy()
         buf.size, buf.ptr = meta["size"], meta["ptr"]
