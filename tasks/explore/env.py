@@ -142,7 +142,7 @@ class ExploreEnv(gym.Env):
         for obj, adr in zip(self.objects, self._obj_qadr):
             xy = np.asarray(obj.xy) + self._rng.uniform(-JITTER, JITTER, 2)
             d.qpos[adr:adr + 7] = [*xy, sc.TABLE_TOP + obj.half_height, 1, 0, 0, 0]
-        start = self._rng.uniform([-0.15, -0.15, 0.08], [0.15, 0.15, 0.2])
+        start = self._rng.uniform([-0.12, -0.12, 0.03], [0.12, 0.12, 0.10])
         d.qpos[self._carrier_qadr] = start
         d.qpos[self._finger_qadr] = [OPEN_WIDTH, -OPEN_WIDTH]
         self._target = start.copy()

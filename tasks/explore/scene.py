@@ -26,8 +26,8 @@ TABLE_TOP = 0.0  # world z of the table surface
 # Height of the hand frame above the pad centres when pointing down (PAD_Z of the gripper tests).
 PAD_OFFSET = 0.0934
 # Carrier limits, as pad-centre positions: x, y in metres around the table centre, z above the table.
-WORKSPACE_LOW = (-0.2, -0.2, 0.0)
-WORKSPACE_HIGH = (0.2, 0.2, 0.3)
+WORKSPACE_LOW = (-0.15, -0.15, 0.0)
+WORKSPACE_HIGH = (0.15, 0.15, 0.15)
 TIMESTEP = 0.002
 
 
