@@ -3,7 +3,7 @@
 Two layers live here:
 
 * `add_tactile_pad` is MJCF-only and knows nothing of robosuite or LIBERO: it
-  splits a box-shaped finger pad into a grid of small collision boxes (MuJoCo
+  splits a box-shaped finger pad into a grid of small collision geoms (MuJoCo
   makes one contact per geom pair, so a single box reports one point however
   large the contact patch is; mujoco issue 1922) and adds a site plus a
   first-party `mujoco.sensor.touch_grid` sensor behind it. Any MJCF finger body
@@ -11,16 +11,24 @@ Two layers live here:
   reuses it).
 * `TactilePandaGripper` is robosuite's `PandaGripper` with both finger pads
   made tactile, registered in robosuite's gripper registry as
-  ``"TactilePandaGripper"``. Joints, actuators, `init_qpos`, the visual meshes
-  and the pad's outer shape are Panda's own, so a policy trained on LIBERO sees
-  the same images and the same 8-d state.
+  ``"TactilePandaGripper"`` (other taxel grids as ``"TactilePandaGripper_RxC"``).
+  Joints, actuators, `init_qpos`, the visual meshes and the pad's outer shape
+  are Panda's own, so a policy trained on LIBERO sees the same images and the
+  same 8-d state (tests/test_tasks_libero.py compares them pixel for pixel).
 
-Collision bits. The taxels collide with the world (contype 2, conaffinity 1)
-but never with each other, so closing on an object costs one contact per
-touching taxel and closing on nothing does not cost 32x32 squared box pairs.
-The original pad box stays, with bits 4/4, as the finger-to-finger stop only:
-the closed, empty gripper stops at Panda's own qpos, and because it lives in
-the finger's body, pads pressing each other register as a (single) contact.
+Taxels. Each is a cylinder along the pad normal (flat face, one contact per
+pair; box-box pairs make up to 8) with the pad's friction and solref, full pad
+thickness, tiling the pad face. Collision bits: taxels collide with the world
+(contype 2, conaffinity 1) but never with each other or with the other
+finger's taxels. The original pad box stays, with bits 4/4 that match only
+each other, as the finger-to-finger stop: the closed, empty gripper reaches
+Panda's own qpos (its fingers stop 0.2 mm apart on joint friction, so closing
+on nothing reads zero).
+
+The sensor. The site sits behind the pad face, looking out through it (-z
+along the outward normal), with a field of view that exactly spans the face,
+so the 32x32 bins tile the face (edge bins 6% wider than centre ones).
+Channel order, axes and signs of the readout: `tasks.tactile_sensor`.
 
 robosuite's `MujocoXML.merge` does not carry `<extension>` into the task model,
 and MuJoCo refuses a plugin sensor whose plugin is not declared there, so an

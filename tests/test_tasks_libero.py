@@ -184,3 +184,12 @@ def test_renders_hide_touch_grid_markers_and_keep_readings(env):
     env.unwrapped.render_images()
     np.testing.assert_array_equal(env.unwrapped.read_tactile(), obs["tactile"])
     env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
+
+
+def test_closing_on_nothing_reads_zero_at_panda_closed_qpos(env):
+    obs, _ = env.reset(seed=1)
+    for _ in range(5):
+        obs, *_ = env.step(np.array([0, 0, 1.0, 0, 0, 0, -1.0]))  # up, away from the table
+    obs = _hold(env, 1.0, 30)
+    np.testing.assert_allclose(obs["state"][6:], [0.0006, -0.0006], atol=3e-4)  # Panda's own closed fingers
+    assert not obs["tactile"].any()
