@@ -10,8 +10,9 @@ from __future__ import annotations
 import torch
 from torch.nn import functional as F
 
+from tacex_dsrl.config import LearnerConfig
 from tacex_dsrl.learner import SACLearner
-from tacex_dsrl.types import Batch, Observation
+from tacex_dsrl.types import Batch, Observation, ObservationSpec
 
 
 def random_shift(images: torch.Tensor, pad: int = 4, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -42,16 +43,15 @@ class DrQLearner(SACLearner):
     Args:
         spec: Observation modalities and shapes (needs an image).
         action_dim: Size of the action.
-        cfg: Learner configuration.
+        cfg: Learner configuration (default: paper sizes).
         device: Torch device.
         pad: Shift range in pixels (DrQ: 4 at 84 px).
     """
 
     kind = "drq"
 
-    def __init__(self, spec, action_dim, cfg=None, device="cpu", pad: int = 4) -> None:
-        from tacex_dsrl.config import LearnerConfig
-
+    def __init__(self, spec: ObservationSpec, action_dim: int, cfg: LearnerConfig | None = None,
+                 device: str | torch.device = "cpu", pad: int = 4) -> None:
         if spec.image_shape is None:
             raise ValueError("DrQ augments images; build it with an ObservationSpec that has image_shape")
         super().__init__(spec, action_dim, cfg or LearnerConfig(), device)

@@ -1,0 +1,34 @@
+"""tacex-dsrl explore / offline refuse bad input with one sentence and exit status 2."""
+
+import pytest
+
+from cli.main import main
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["explore", "--preset", "huge"], "unknown preset 'huge'; accepted: short, cpu"),
+    (["explore", "--variants", "0,1,0;curious"], "unknown variant(s) ['curious']"),
+    (["explore", "--scenes", "triple"], "unknown scene(s) ['triple']; accepted: single, multi"),
+    (["explore", "--seeds", "a,b"], "--seeds 'a,b' is not a comma list of integers"),
+    (["offline", "--steps", "0"], "--steps must be positive"),
+])
+def test_bad_options_exit_2_with_one_sentence(argv, message, capsys, tmp_path):
+    assert main([*argv, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+def test_offline_without_exploration_runs_names_the_missing_buffer(capsys, tmp_path):
+    assert main(["offline", "--out", str(tmp_path / "none")]) == 2
+    assert "run `tacex-dsrl explore` for it first" in capsys.readouterr().err
+
+
+def test_explore_refuses_to_overwrite_an_existing_run(capsys, tmp_path):
+    from tacex_dsrl.explore_experiment import run_dir
+
+    out = run_dir(tmp_path, "single", "0,1,0", 0)
+    out.mkdir(parents=True)
+    (out / "explore.json").write_text("{}")
+    assert main(["explore", "--out", str(tmp_path), "--variants", "0,1,0", "--seeds", "0"]) == 2
+    assert "pass --resume to skip it or --overwrite" in capsys.readouterr().err
+    assert (out / "explore.json").read_text() == "{}", "nothing saved was lost"
