@@ -272,7 +272,7 @@ class TactileLiberoEnv(gym.Env):
         self._images_requested = False
         if self._peak is not None:
             self._peak.clear()
-        return dict(self._frames)
+        return {key: frame.copy() for key, frame in self._frames.items()}
 
     # ------------------------------------------------------------------ internals
 
@@ -336,7 +336,7 @@ class TactileLiberoEnv(gym.Env):
         if self.images != "never":
             if render:
                 self.render_images()
-            obs.update(self._frames)
+            obs.update({key: frame.copy() for key, frame in self._frames.items()})  # callers keep what we return
         return obs, peak
 
     def _render_camera(self, camera: str) -> np.ndarray:

@@ -61,6 +61,12 @@ def test_observation_shapes_dtypes_and_space(env):
     np.testing.assert_allclose(obs["state"][6:], [0.039, -0.039], atol=0.002)  # Panda's open fingers
 
 
+def test_passes_gymnasium_env_checker(env):
+    from gymnasium.utils.env_checker import check_env
+
+    check_env(env.unwrapped, skip_render_check=True)
+
+
 def test_instruction_is_libero_task_language(env):
     from libero.libero import benchmark
 

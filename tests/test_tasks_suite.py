@@ -44,8 +44,6 @@ def test_task_resets_and_steps_with_tactile_gripper(task_id, libero_90):
 
 
 def test_hard_reset_rebuilds_the_model_with_its_sensors():
-    from gymnasium.utils.env_checker import check_env
-
     from tasks.tactile_sensor import touch_grid_config
 
     env = tasks.make_env("libero_90/20", tactile=True, images="never", hard_reset=True)
@@ -57,6 +55,5 @@ def test_hard_reset_rebuilds_the_model_with_its_sensors():
         assert touch_grid_config(env.unwrapped.sim.model._model, "gripper0_right_touch_grid")["size"] == "32 32"
         for key in first:
             np.testing.assert_array_equal(first[key], again[key], err_msg=key)
-        check_env(env.unwrapped, skip_render_check=True)
     finally:
         env.close()
