@@ -43,10 +43,11 @@ def test_task_resets_and_steps_with_tactile_gripper(task_id, libero_90):
         env.close()
 
 
-def test_hard_reset_rebuilds_the_model_with_its_sensors():
+def test_hard_reset_rebuilds_the_model_with_its_sensors_and_matches_soft_reset():
     from tasks.tactile_sensor import touch_grid_config
 
     env = tasks.make_env("libero_90/20", tactile=True, images="never", hard_reset=True)
+    soft = tasks.make_env("libero_90/20", tactile=True, images="never", hard_reset=False)
     try:
         first, _ = env.reset(seed=4)
         model_before = env.unwrapped.sim.model._model
@@ -55,5 +56,14 @@ def test_hard_reset_rebuilds_the_model_with_its_sensors():
         assert touch_grid_config(env.unwrapped.sim.model._model, "gripper0_right_touch_grid")["size"] == "32 32"
         for key in first:
             np.testing.assert_array_equal(first[key], again[key], err_msg=key)
+        soft.reset(seed=5)  # a previous episode must leave nothing behind (gripper command included)
+        soft.step(np.array([0, 0, 0, 0, 0, 0, 1.0]))
+        soft_first, _ = soft.reset(seed=4)
+        action = np.array([0.3, 0.2, -0.3, 0, 0, 0.2, 1.0])
+        for _ in range(5):
+            hard_obs, soft_obs = env.step(action)[0], soft.step(action)[0]
+        np.testing.assert_array_equal(soft_first["state"], first["state"])
+        np.testing.assert_array_equal(soft_obs["state"], hard_obs["state"])
     finally:
         env.close()
+        soft.close()
