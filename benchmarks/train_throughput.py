@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     decoder = pf.load_tiny("pi0", device=args.device)
     env = tasks.make_env("libero_90/58", tactile=True, image_size=decoder_image_size(decoder), seed=0)
     decoder.instruction = env.unwrapped.task_description
-    run_cfg = DSRLConfig(total_env_steps=args.steps, eval_every=10**9, eval_episodes=1, checkpoint_every=10**9,
+    run_cfg = DSRLConfig(total_env_steps=args.steps, eval_every=10**9, eval_episodes=0, checkpoint_every=10**9,
                          replay_capacity=1000, device=args.device)
     print(f"task 58, small pi0, batch={cfg.train.batch_size} utd={cfg.train.utd} warmup={cfg.train.warmup_steps} "
           f"steps={args.steps} device={args.device}")
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
             wall = time.perf_counter() - t0
         results[name] = (state.env_step / wall, state.updates / max(variant.update_seconds, 1e-9), state, wall)
         print(f"{name:12s} {state.env_step / wall:7.2f} env steps/s  {results[name][1]:7.2f} gradient steps/s  "
-              f"({state.env_step} env steps, {state.updates} gradient steps, {wall:.1f} s incl. 2 eval episodes)")
+              f"({state.env_step} env steps, {state.updates} gradient steps, {wall:.1f} s)")
     sac, tacex = results["dsrl-sac"], results["dsrl-tacex"]
     print(f"ratio  DSRL-TacEx / DSRL-SAC  env steps/s {tacex[0] / sac[0]:.3f}x   gradient steps/s {tacex[1] / sac[1]:.3f}x")
     env.close()

@@ -69,7 +69,7 @@ class DSRLConfig:
     Args:
         total_env_steps: Environment steps to train for (paper: 5e5 to 1e6).
         eval_every: Env steps between evaluations.
-        eval_episodes: Episodes per evaluation (deterministic steering).
+        eval_episodes: Episodes per evaluation (deterministic steering); 0 turns evaluation off.
         checkpoint_every: Env steps between checkpoints (taken at the next episode end).
         replay_capacity: Chunk transitions kept.
         image_size: Side of the learner's image (paper: 64).
@@ -310,7 +310,7 @@ def train_dsrl(env, decoder, noise_space, variant: DSRLVariant, learner_cfg: Lea
     bar = tqdm(total=cfg.total_env_steps, initial=state.env_step, disable=not progress, unit="step", dynamic_ncols=True)
     start, start_step = time.perf_counter(), state.env_step
     while state.env_step < cfg.total_env_steps:
-        if state.env_step >= state.next_eval:
+        if cfg.eval_episodes and state.env_step >= state.next_eval:
             record = evaluate_steering(env, decoder, noise_space, learner, spec, cfg.eval_episodes, cfg.eval_seed, tcfg.query_frequency)
             record.update(env_step=state.env_step, kind="eval")
             state.evals.append(record)
@@ -325,22 +325,27 @@ def train_dsrl(env, decoder, noise_space, variant: DSRLVariant, learner_cfg: Lea
             state.next_checkpoint = state.env_step + cfg.checkpoint_every
             save_checkpoint(run, learner, buffer, state, rng)
     bar.close()
-    final = evaluate_steering(env, decoder, noise_space, learner, spec, cfg.eval_episodes, cfg.eval_seed, tcfg.query_frequency)
-    final.update(env_step=state.env_step, kind="eval")
-    state.evals.append(final)
-    run.log(final)
-    writer.add_scalar("eval/success_rate", final["success_rate"], state.env_step)
+    if cfg.eval_episodes:
+        final = evaluate_steering(env, decoder, noise_space, learner, spec, cfg.eval_episodes, cfg.eval_seed, tcfg.query_frequency)
+        final.update(env_step=state.env_step, kind="eval")
+        state.evals.append(final)
+        run.log(final)
+        writer.add_scalar("eval/success_rate", final["success_rate"], state.env_step)
     writer.close()
     save_checkpoint(run, learner, buffer, state, rng)
     return learner, state
 
 
 def train_episode(env, decoder, noise_space, variant, learner, buffer, spec, state, rng, tcfg, cfg, run, writer, bar) -> tuple[float, bool]:
-    """One training episode: query, execute, store, update. Returns (return, success)."""
+    """One training episode: query, execute, store, update. Returns (return, success).
+
+    The episode is cut short (without a terminal flag) once the run's
+    ``total_env_steps`` are reached.
+    """
     obs, _ = env.reset(seed=cfg.seed * 1_000_003 + state.episode)
     lobs, done, ep_return, info = learner_observation(obs, spec), False, 0.0, {}
     magnitude = noise_space.magnitude
-    while not done:
+    while not done and state.env_step < cfg.total_env_steps:
         if state.env_step < tcfg.warmup_steps:
             w = (magnitude * np.tanh(rng.standard_normal(noise_space.dim))).astype(np.float32)
         else:
@@ -376,8 +381,8 @@ def run_summary(state: RunState, total_env_steps: int) -> dict:
     steps = [e["env_step"] for e in state.evals]
     rates = [e["success_rate"] for e in state.evals]
     return {
-        "final_return": final_return(steps, rates, total_env_steps),
-        "normalized_auc": normalized_auc(steps, rates, total_env_steps),
+        "final_return": final_return(steps, rates, total_env_steps) if steps else None,
+        "normalized_auc": normalized_auc(steps, rates, total_env_steps) if steps else None,
         "final_success_rate": rates[-1] if rates else None,
         "env_steps": state.env_step,
         "gradient_steps": state.updates,
