@@ -1,0 +1,60 @@
+"""DSRL-SAC learns: steering a frozen, imperfect LeRobot Diffusion (DDIM) policy raises its success rate.
+
+The task and base policy are in ``dsrl_toy`` (two passages around a block,
+one closed per episode; a behaviour-cloned policy that picks a passage by its
+initial noise). Figures over several seeds: ``benchmarks/dsrl_learning.py``.
+"""
+
+import numpy as np
+import pytest
+import torch
+
+import dsrl_toy as toy
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)  # small nets: threading only adds overhead
+    yield
+    torch.set_num_threads(n)
+
+
+def _expert_success(open_world: bool, episodes: int = 40) -> float:
+    env, rng, wins = toy.TwoPassageEnv(open_world=open_world), np.random.default_rng(0), 0
+    for i in range(episodes):
+        env.reset(seed=i)
+        mode, stage, done, info = float(rng.choice([-1.0, 1.0])), 0, False, {}
+        while not done:
+            a, stage = toy.expert_action(env.p, mode, stage)
+            _, _, term, trunc, info = env.step(a)
+            done = term or trunc
+        wins += info["is_success"]
+    return wins / episodes
+
+
+def test_the_closed_passage_makes_a_coin_flipping_expert_imperfect():
+    assert _expert_success(open_world=True) == 1.0
+    assert 0.3 <= _expert_success(open_world=False) <= 0.7
+
+
+def test_a_closed_passage_cannot_be_passed():
+    env = toy.TwoPassageEnv()
+    env.reset(seed=0)
+    env.side, env.p = 1.0, np.array([0.5, -0.3])
+    for _ in range(20):
+        env.step(np.array([0.0, 1.0]))
+    assert env.p[1] < -toy.WALL
+
+
+@pytest.mark.slow
+def test_dsrl_sac_steering_beats_the_unsteered_base_policy(tmp_path):
+    """Measured (benchmarks/dsrl_learning.py, seeds 0 and 1, 50 episodes, 2000 env steps):
+    base 0.46 / 0.30, untrained steering 0.40 / 0.54, steered 1.00 / 0.96."""
+    r = toy.steering_experiment(tmp_path, seed=0, episodes=40, env_steps=2000)
+    base, untrained, steered = (r[k]["success_rate"] for k in ("base", "untrained", "steered"))
+    assert 0.15 <= base <= 0.75, r  # the base policy is imperfect, and not hopeless
+    # A learner that ignored its updates keeps a constant noise per start state: about half the episodes.
+    assert steered >= base + 0.3, r
+    assert steered >= untrained + 0.3, r
+    assert steered >= 0.8, r
