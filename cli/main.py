@@ -27,7 +27,8 @@ class UserError(Exception):
 
 def build_parser() -> argparse.ArgumentParser:
     """Builds the top-level parser with every registered subcommand."""
-    parser = argparse.ArgumentParser(prog="tacex-dsrl", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="tacex-dsrl", description="Post-train frozen VLA policies with tactile curiosity (TacEx diffusion steering).")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text)
