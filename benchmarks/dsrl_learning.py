@@ -10,7 +10,10 @@ base policy, measures it unsteered (i.i.d. Gaussian noise), runs DSRL-SAC
 measures deterministic steering on the same reset seeds, before training
 (the untrained actor: a control that has learned nothing) and after.
 
-Usage: python benchmarks/dsrl_learning.py [--seeds 0 1] [--episodes 50] [--env-steps 2000] [--bc-steps 300]
+``--control`` runs the same loop with a learner whose updates change nothing
+(steering must then stay near the base rate).
+
+Usage: python benchmarks/dsrl_learning.py [--seeds 0 1] [--episodes 50] [--env-steps 2000] [--bc-steps 300] [--control]
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ def main() -> None:
     p.add_argument("--env-steps", type=int, default=2000, help="DSRL training budget")
     p.add_argument("--bc-steps", type=int, default=toy.BasePolicyConfig.steps, help="behaviour-cloning steps")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--control", action="store_true", help="negative control: a learner whose updates change nothing")
     p.add_argument("--json", type=Path, help="also write the per-seed results here")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
@@ -51,7 +55,8 @@ def main() -> None:
           f"{'env steps':>9}  {'grad steps':>10}  {'BC s':>5}  {'DSRL s':>6}")
     for seed in args.seeds:
         with tempfile.TemporaryDirectory(prefix="dsrl-learning-") as tmp:
-            r = toy.steering_experiment(Path(tmp), seed, args.episodes, args.env_steps, base_cfg)
+            variant = toy.IgnoringUpdatesDSRLSAC() if args.control else None
+            r = toy.steering_experiment(Path(tmp), seed, args.episodes, args.env_steps, base_cfg, variant=variant)
         results.append(r)
         ratio = r["steered"]["success_rate"] / max(r["base"]["success_rate"], 1e-9)
         print(f"{seed:>4}  {_fmt(r['base']):>15}  {_fmt(r['untrained']):>15}  {_fmt(r['steered']):>11}  {ratio:>5.2f}  "

@@ -36,6 +36,7 @@ from gymnasium import spaces
 from policies.dsrl import DSRLSAC
 from tacex_dsrl.config import LearnerConfig, SACConfig, TrainConfig
 from tacex_dsrl.dsrl import DSRLConfig, train_dsrl
+from tacex_dsrl.learner import SACLearner
 from tacex_dsrl.types import ObservationSpec
 
 START = np.array([0.0, -0.7])
@@ -329,6 +330,22 @@ class StateOnlyDSRLSAC(DSRLSAC):
         return ObservationSpec(state_dim=state_dim)
 
 
+class _IgnoringLearner(SACLearner):
+    def update(self, batch) -> dict[str, float]:
+        self.num_updates += 1
+        return {}
+
+
+@dataclass(frozen=True)
+class IgnoringUpdatesDSRLSAC(StateOnlyDSRLSAC):
+    """A negative control: the same loop and learner, but gradient steps change nothing."""
+
+    name = "dsrl-sac-state-ignoring-updates"
+
+    def make_learner(self, spec: ObservationSpec, action_dim: int, cfg: LearnerConfig, device: str) -> SACLearner:
+        return _IgnoringLearner(spec, action_dim, cfg, device)
+
+
 def base_success(env: TwoPassageEnv, decoder: StateDiffusionDecoder, episodes: int, seed: int, query_frequency: int,
                  noise_seed: int = 0) -> dict:
     """Success rate of the unsteered base policy: i.i.d. standard Gaussian noise at every chunk.
@@ -363,12 +380,14 @@ STEERING = LearnerConfig(
     sac=SACConfig(actor_lr=1e-3, critic_lr=1e-3, temperature_lr=1e-3, init_temperature=0.1, hidden=(64, 64)),
     train=TrainConfig(batch_size=64, discount=0.99, utd=4, warmup_steps=300, query_frequency=10),
 )
-EVAL_SEED = 1_000_000
+# Not DSRLConfig's default 1_000_000: with run seed 1, train_dsrl's training episodes reset with
+# 1_000_003 + k, i.e. the default evaluation seeds; this one is far from every run seed's range.
+EVAL_SEED = 10**12
 
 
 def steering_experiment(run_dir: Path, seed: int = 0, episodes: int = 50, env_steps: int = 2000,
                         base_cfg: BasePolicyConfig = BasePolicyConfig(),
-                        learner_cfg: LearnerConfig = STEERING) -> dict:
+                        learner_cfg: LearnerConfig = STEERING, variant: DSRLSAC | None = None) -> dict:
     """Trains the base policy, measures it unsteered, trains DSRL-SAC on it, measures it steered.
 
     All success rates are over the same ``episodes`` reset seeds (``EVAL_SEED + i``).
@@ -380,6 +399,7 @@ def steering_experiment(run_dir: Path, seed: int = 0, episodes: int = 50, env_st
         env_steps: DSRL training budget in env steps.
         base_cfg: Base policy sizes and budget (its seed is replaced by ``seed``).
         learner_cfg: Steering learner configuration.
+        variant: Steering method (default ``StateOnlyDSRLSAC()``).
 
     Returns:
         base / untrained / steered success dicts, env steps, gradient steps, wall times.
@@ -397,7 +417,8 @@ def steering_experiment(run_dir: Path, seed: int = 0, episodes: int = 50, env_st
     cfg = DSRLConfig(total_env_steps=env_steps, eval_every=10**9, eval_episodes=episodes,
                      checkpoint_every=10**9, replay_capacity=10_000, seed=seed, eval_seed=EVAL_SEED)
     start = time.perf_counter()
-    _, state = train_dsrl(env, decoder, noise_space, StateOnlyDSRLSAC(), learner_cfg, cfg, run_dir / "dsrl", progress=False)
+    _, state = train_dsrl(env, decoder, noise_space, variant or StateOnlyDSRLSAC(), learner_cfg, cfg,
+                          run_dir / "dsrl", progress=False)
     return {
         "seed": seed, "base": base, "untrained": state.evals[0], "steered": state.evals[-1],
         "env_steps": state.env_step, "episodes_trained": state.episode, "gradient_steps": state.updates,

@@ -49,8 +49,9 @@ def test_a_closed_passage_cannot_be_passed():
 
 @pytest.mark.slow
 def test_dsrl_sac_steering_beats_the_unsteered_base_policy(tmp_path):
-    """Measured (benchmarks/dsrl_learning.py, seeds 0 and 1, 50 episodes, 2000 env steps):
-    base 0.46 / 0.30, untrained steering 0.40 / 0.54, steered 1.00 / 0.96."""
+    """Measured (benchmarks/dsrl_learning.py, seeds 0 1 2, 50 episodes, 2000 env steps): base 0.56 / 0.30 / 0.46,
+    untrained steering 0.48 / 0.44 / 0.46, steered 1.00 / 0.90 / 0.90; with --control (updates ignored), seed 0
+    steered stays at the untrained rate."""
     r = toy.steering_experiment(tmp_path, seed=0, episodes=40, env_steps=2000)
     base, untrained, steered = (r[k]["success_rate"] for k in ("base", "untrained", "steered"))
     assert 0.15 <= base <= 0.75, r  # the base policy is imperfect, and not hopeless
