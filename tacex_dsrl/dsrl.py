@@ -86,7 +86,7 @@ class DSRLConfig:
     image_size: int = 64
     seed: int = 0
     device: str = "cpu"
-    eval_seed: int = 1_000_000
+    eval_seed: int = 2_000_000_000  # far above the training seeds seed * 1_000_003 + episode
 
 
 @dataclass
@@ -100,6 +100,7 @@ class RunState:
     next_eval: int = 0
     next_checkpoint: int = 0
     evals: list[dict] = field(default_factory=list)
+    base: dict | None = None
 
 
 def learner_observation(obs: dict[str, Any], spec: ObservationSpec) -> dict[str, np.ndarray]:
@@ -142,18 +143,56 @@ def run_chunk(env, decoder, noise_space, obs: dict, w: np.ndarray, query_frequen
         (next obs, per-step rewards, terminated, truncated, last info).
     """
     noise = noise_space.to_noise(torch.as_tensor(w, dtype=torch.float32)[None])
+    return execute_chunk(env, decoder, obs, noise, query_frequency)
+
+
+def execute_chunk(env, decoder, obs: dict, noise: torch.Tensor, query_frequency: int) -> tuple[dict, list[float], bool, bool, dict]:
+    """Decodes ``noise`` (1, chunk_len, noise_dim) and executes the chunk's first ``query_frequency`` actions.
+
+    Fresh images are requested for the chunk's last step (the next query).
+    Returns what ``run_chunk`` returns.
+    """
     chunk = decoder.decode(obs, noise)[0, :query_frequency].double().numpy()
     rewards: list[float] = []
     terminated = truncated = False
     info: dict = {}
     for k, action in enumerate(chunk):
-        if k == len(chunk) - 1:
+        if k == len(chunk) - 1 and hasattr(env.unwrapped, "request_images"):
             env.unwrapped.request_images()
         obs, reward, terminated, truncated, info = env.step(action)
         rewards.append(float(reward))
         if terminated or truncated:
             break
     return obs, rewards, bool(terminated), bool(truncated), info
+
+
+def evaluate_base(env, decoder, noise_space, episodes: int, seed: int, query_frequency: int) -> dict:
+    """Success rate of the unsteered base policy: i.i.d. standard Gaussian noise per chunk.
+
+    Args:
+        env: The env.
+        decoder: The frozen VLA.
+        noise_space: Gives the noise shape.
+        episodes: Number of episodes; episode i resets with seed + i, as in ``evaluate_steering``.
+        seed: First reset seed.
+        query_frequency: Actions executed per chunk.
+    """
+    generator = torch.Generator().manual_seed(seed)
+    successes = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        done, info = False, {}
+        while not done:
+            noise = torch.randn(1, *noise_space.noise_shape, generator=generator)
+            obs, _, term, trunc, info = execute_chunk(env, decoder, obs, noise, query_frequency)
+            done = term or trunc
+        successes.append(float(bool(info.get("is_success", False))))
+    return _rate(successes)
+
+
+def _rate(successes: list[float]) -> dict:
+    p = float(np.mean(successes))
+    return {"success_rate": p, "success_stderr": math.sqrt(p * (1 - p) / len(successes)), "episodes": len(successes)}
 
 
 def evaluate_steering(env, decoder, noise_space, learner: SACLearner, spec: ObservationSpec, episodes: int, seed: int, query_frequency: int) -> dict:
@@ -178,8 +217,7 @@ def evaluate_steering(env, decoder, noise_space, learner: SACLearner, spec: Obse
             obs, _, term, trunc, info = run_chunk(env, decoder, noise_space, obs, w, query_frequency)
             done = term or trunc
         successes.append(float(bool(info.get("is_success", False))))
-    p = float(np.mean(successes))
-    return {"success_rate": p, "success_stderr": math.sqrt(p * (1 - p) / episodes), "episodes": episodes}
+    return _rate(successes)
 
 
 class RunDir:
@@ -295,17 +333,22 @@ def train_dsrl(env, decoder, noise_space, variant: DSRLVariant, learner_cfg: Lea
     from tqdm import tqdm
 
     run, tcfg = RunDir(run_dir), learner_cfg.train
+    run.path.mkdir(parents=True, exist_ok=True)
     obs0, _ = env.reset(seed=cfg.seed)
     tactile_shape = tuple(obs0["tactile"].shape) if "tactile" in obs0 else None
     spec = variant.spec(cfg.image_size, int(np.asarray(obs0["state"]).shape[0]), tactile_shape)
     torch.manual_seed(cfg.seed)
     learner = variant.make_learner(spec, noise_space.dim, learner_cfg, cfg.device)
     rng = np.random.default_rng(cfg.seed)
-    buffer, state = ReplayBuffer(spec, noise_space.dim, cfg.replay_capacity, seed=cfg.seed), RunState()
+    buffer = ReplayBuffer(spec, noise_space.dim, cfg.replay_capacity, seed=cfg.seed)
+    state = RunState(next_checkpoint=cfg.checkpoint_every)
     ckpt = run.latest() if resume else None
     if ckpt is not None:
         buffer, state = load_checkpoint(ckpt, learner, rng)
         run.truncate_metrics(state.env_step)
+    if cfg.eval_episodes and state.base is None:
+        state.base = evaluate_base(env, decoder, noise_space, cfg.eval_episodes, cfg.eval_seed, tcfg.query_frequency)
+        run.log({**state.base, "env_step": 0, "kind": "base"})
     writer = SummaryWriter(str(run.path / "tensorboard"), purge_step=state.env_step if ckpt else None)
     bar = tqdm(total=cfg.total_env_steps, initial=state.env_step, disable=not progress, unit="step", dynamic_ncols=True)
     start, start_step = time.perf_counter(), state.env_step
@@ -360,6 +403,7 @@ def train_episode(env, decoder, noise_space, variant, learner, buffer, spec, sta
         state.transitions += 1
         lobs, ep_return, done = next_lobs, ep_return + sum(rewards), terminated or truncated
         if state.env_step >= tcfg.warmup_steps:
+            update_info: dict[str, float] = {}
             for _ in range(tcfg.utd):
                 batch = variant.prepare_batch(buffer.sample(tcfg.batch_size, learner.device), learner, state.env_step)
                 update_info = learner.update(batch)
@@ -384,6 +428,7 @@ def run_summary(state: RunState, total_env_steps: int) -> dict:
         "final_return": final_return(steps, rates, total_env_steps) if steps else None,
         "normalized_auc": normalized_auc(steps, rates, total_env_steps) if steps else None,
         "final_success_rate": rates[-1] if rates else None,
+        "base_success_rate": state.base["success_rate"] if state.base else None,
         "env_steps": state.env_step,
         "gradient_steps": state.updates,
         "evals": state.evals,

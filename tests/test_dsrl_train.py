@@ -56,6 +56,8 @@ def test_each_variant_completes_a_short_run_on_task_58(task58, tmp_path, name):
     assert state.updates == learner.num_updates == 8
     evals = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines() if '"eval"' in x]
     assert [e["env_step"] for e in evals] == [0, 40, 80] and all(0 <= e["success_rate"] <= 1 for e in evals)
+    base = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines() if '"base"' in x]
+    assert len(base) == 1 and base[0]["episodes"] == 1 and state.base == {k: base[0][k] for k in state.base}
     assert (tmp_path / "checkpoints" / "latest.json").is_file()
     assert any((tmp_path / "tensorboard").iterdir())
     tensors, meta = load_tensors(tmp_path / "checkpoints" / "step_000000080" / "learner.safetensors")
@@ -95,6 +97,7 @@ def test_cli_train_writes_every_output(finished_run):
     assert config["learner"]["train"]["batch_size"] == 8 and config["learner"]["sac"]["actor_lr"] == 1e-4
     summary = json.loads((out / "summary.json").read_text())
     assert 0 <= summary["final_return"] <= 1 and 0 <= summary["normalized_auc"] <= 1
+    assert 0 <= summary["base_success_rate"] <= 1  # the unsteered π0 on the same evaluation seeds
     assert [e["env_step"] for e in summary["evals"]] == [0, 80, 160, 200]
     ckpt = out / "checkpoints" / json.loads((out / "checkpoints" / "latest.json").read_text())["checkpoint"]
     assert {p.name for p in ckpt.iterdir()} == {"learner.safetensors", "replay.safetensors", "rng.safetensors", "state.json"}
