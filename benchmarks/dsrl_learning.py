@@ -72,7 +72,7 @@ def main() -> None:
     base = sum(r["base"]["success_rate"] for r in results) / n
     steered = sum(r["steered"]["success_rate"] for r in results) / n
     print(f"steered / base: {steered / max(base, 1e-9):.2f}; DSRL budget {args.env_steps} env steps per seed; "
-          f"total wall {sum(r['bc_wall_s'] + r['base_eval_wall_s'] + r['dsrl_wall_s'] for r in results):.0f} s "
+          f"total wall {sum(r['bc_wall_s'] + r['dsrl_wall_s'] for r in results):.0f} s "
           f"({args.threads} thread(s))")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))

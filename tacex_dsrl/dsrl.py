@@ -178,21 +178,8 @@ def evaluate_base(env, decoder, noise_space, episodes: int, seed: int, query_fre
         query_frequency: Actions executed per chunk.
     """
     generator = torch.Generator().manual_seed(seed)
-    successes = []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + i)
-        done, info = False, {}
-        while not done:
-            noise = torch.randn(1, *noise_space.noise_shape, generator=generator)
-            obs, _, term, trunc, info = execute_chunk(env, decoder, obs, noise, query_frequency)
-            done = term or trunc
-        successes.append(float(bool(info.get("is_success", False))))
-    return _rate(successes)
-
-
-def _rate(successes: list[float]) -> dict:
-    p = float(np.mean(successes))
-    return {"success_rate": p, "success_stderr": math.sqrt(p * (1 - p) / len(successes)), "episodes": len(successes)}
+    gaussian = lambda obs: torch.randn(1, *noise_space.noise_shape, generator=generator)  # noqa: E731
+    return _success_rate(env, decoder, gaussian, episodes, seed, query_frequency)
 
 
 def evaluate_steering(env, decoder, noise_space, learner: SACLearner, spec: ObservationSpec, episodes: int, seed: int, query_frequency: int) -> dict:
@@ -208,16 +195,24 @@ def evaluate_steering(env, decoder, noise_space, learner: SACLearner, spec: Obse
         seed: First reset seed.
         query_frequency: Actions executed per chunk.
     """
+    def steer(obs: dict) -> torch.Tensor:
+        w = learner.act(_as_batch(learner_observation(obs, spec), learner.device), deterministic=True)
+        return noise_space.to_noise(w.cpu())
+
+    return _success_rate(env, decoder, steer, episodes, seed, query_frequency)
+
+
+def _success_rate(env, decoder, choose_noise, episodes: int, seed: int, query_frequency: int) -> dict:
     successes = []
     for i in range(episodes):
         obs, _ = env.reset(seed=seed + i)
         done, info = False, {}
         while not done:
-            w = learner.act(_as_batch(learner_observation(obs, spec), learner.device), deterministic=True)[0].cpu().numpy()
-            obs, _, term, trunc, info = run_chunk(env, decoder, noise_space, obs, w, query_frequency)
+            obs, _, term, trunc, info = execute_chunk(env, decoder, obs, choose_noise(obs), query_frequency)
             done = term or trunc
         successes.append(float(bool(info.get("is_success", False))))
-    return _rate(successes)
+    p = float(np.mean(successes))
+    return {"success_rate": p, "success_stderr": math.sqrt(p * (1 - p) / episodes), "episodes": episodes}
 
 
 class RunDir:

@@ -126,12 +126,6 @@ class SACLearner(nn.Module):
         self.num_updates += 1
         return info
 
-    @torch.no_grad()
-    def _update_bonus_scale(self, batch_mean: torch.Tensor) -> None:
-        m = self.cfg.dynamics.normalizer_momentum if self.bonus_scale_count > 0 else 1.0
-        self.bonus_scale.lerp_(batch_mean, m)
-        self.bonus_scale_count += 1
-
     def extra_updates(self, batch: Batch, s: torch.Tensor, next_feats: dict[str, torch.Tensor]) -> dict[str, float]:
         """Hook for subclasses (lambda and dynamics steps); SAC has none."""
         return {}

@@ -346,34 +346,6 @@ class IgnoringUpdatesDSRLSAC(StateOnlyDSRLSAC):
         return _IgnoringLearner(spec, action_dim, cfg, device)
 
 
-def base_success(env: TwoPassageEnv, decoder: StateDiffusionDecoder, episodes: int, seed: int, query_frequency: int,
-                 noise_seed: int = 0) -> dict:
-    """Success rate of the unsteered base policy: i.i.d. standard Gaussian noise at every chunk.
-
-    Args:
-        env: The task.
-        decoder: The frozen base policy.
-        episodes: Episode i resets with seed + i (as ``evaluate_steering``).
-        seed: First reset seed.
-        query_frequency: Actions executed per chunk.
-        noise_seed: Seed of the Gaussian noise.
-    """
-    gen = torch.Generator().manual_seed(noise_seed)
-    successes = []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + i)
-        done, info = False, {}
-        while not done:
-            chunk = decoder.decode(obs, torch.randn(1, *decoder.noise_shape, generator=gen))[0, :query_frequency]
-            for action in chunk.double().numpy():
-                obs, _, term, trunc, info = env.step(action)
-                if done := term or trunc:
-                    break
-        successes.append(float(info.get("is_success", False)))
-    p = float(np.mean(successes))
-    return {"success_rate": p, "success_stderr": math.sqrt(p * (1 - p) / episodes), "episodes": episodes}
-
-
 # CPU-sized steering learner: small MLPs, UTD 4, larger learning rates than the paper's VLA setting, and
 # alpha starting at 0.1 (the sparse reward is at most 1, so alpha = 1 would drown it in entropy).
 STEERING = LearnerConfig(
@@ -409,10 +381,7 @@ def steering_experiment(run_dir: Path, seed: int = 0, episodes: int = 50, env_st
     run_dir = Path(run_dir)
     _, bc = train_base_policy(run_dir / "base", dataclasses.replace(base_cfg, seed=seed))
     decoder = load_base_policy(run_dir / "base")
-    env, qf = TwoPassageEnv(), learner_cfg.train.query_frequency
-    start = time.perf_counter()
-    base = base_success(env, decoder, episodes, EVAL_SEED, qf, noise_seed=seed)
-    base_wall = time.perf_counter() - start
+    env = TwoPassageEnv()
     noise_space = NoiseSpace("tiled", *decoder.noise_shape, magnitude=1.0)
     cfg = DSRLConfig(total_env_steps=env_steps, eval_every=10**9, eval_episodes=episodes,
                      checkpoint_every=10**9, replay_capacity=10_000, seed=seed, eval_seed=EVAL_SEED)
@@ -420,8 +389,8 @@ def steering_experiment(run_dir: Path, seed: int = 0, episodes: int = 50, env_st
     _, state = train_dsrl(env, decoder, noise_space, variant or StateOnlyDSRLSAC(), learner_cfg, cfg,
                           run_dir / "dsrl", progress=False)
     return {
-        "seed": seed, "base": base, "untrained": state.evals[0], "steered": state.evals[-1],
+        "seed": seed, "base": state.base, "untrained": state.evals[0], "steered": state.evals[-1],
         "env_steps": state.env_step, "episodes_trained": state.episode, "gradient_steps": state.updates,
         "bc_steps": base_cfg.steps, "bc_loss": bc["final_loss"], "bc_wall_s": bc["wall_s"],
-        "base_eval_wall_s": base_wall, "dsrl_wall_s": time.perf_counter() - start,
+        "dsrl_wall_s": time.perf_counter() - start,
     }
