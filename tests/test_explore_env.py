@@ -104,3 +104,13 @@ def test_pick_place_reward_uses_the_chosen_object():
     pos[0, 1] = (0.0, 0.0, 0.12)
     pos[1, 0] = (0.0, 0.0, 0.12)
     np.testing.assert_allclose(reward(pos), [1.0, 0.0])
+
+
+@pytest.mark.parametrize("scene", ["single", "multi"])
+def test_no_episode_starts_with_the_hand_touching_an_object(scene):
+    env = tasks.make_env(f"explore/{scene}", images=False)
+    for seed in range(40):
+        _, info = env.reset(seed=seed)
+        assert not info["touched"].any(), f"reset seed {seed} put the hand on an object"
+        _, _, _, _, info = env.step(np.zeros(4, np.float32))
+        assert not info["touched"].any()

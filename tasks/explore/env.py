@@ -26,9 +26,10 @@ Observation, a dict:
 * ``task_reward``: the pick-and-place reward of this step, also returned as
   the step's reward (reward-free exploration simply ignores it).
 
-Episodes start with the hand open at a random height and place above the
-table and the objects at their nominal places jittered by up to 2 cm; they
-are truncated after ``max_episode_steps`` (default 100) and never terminate.
+Episodes start with the hand open at a random place above the tallest
+object (never touching one) and the objects at their nominal places jittered
+by up to 2 cm; they are truncated after ``max_episode_steps`` (default 100)
+and never terminate.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ OPEN_WIDTH = 0.04  # Panda finger joint range
 LIFT_HEIGHT = 0.005  # metres above rest that count as "off the table"
 LIFT_TARGET = 0.10  # pick-and-place target: this far above the object's rest centre
 JITTER = 0.02
+START_CLEARANCE = 0.02  # metres between the tallest object's top and the lowest hand start
 IMAGE_SIZE = 64
 _LEFT_BODIES = ("gripper0_leftfinger", "gripper0_finger_joint1_tip")
 _RIGHT_BODIES = ("gripper0_rightfinger", "gripper0_finger_joint2_tip")
@@ -129,6 +131,9 @@ class ExploreEnv(gym.Env):
         self._act = {n: m.actuator(n).id for n in ("carrier_x_act", "carrier_y_act", "carrier_z_act",
                                                   "gripper0_gripper_finger_joint1", "gripper0_gripper_finger_joint2")}
         self._rest_z = np.array([sc.TABLE_TOP + o.half_height for o in self.objects])
+        # Pads start above the tallest object (plus the fingertips' reach below the pad centre),
+        # so no episode begins with the hand inside an object.
+        self._start_z = float(2 * self._rest_z.max() - sc.TABLE_TOP + START_CLEARANCE)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Starts an episode; returns (obs, info)."""
@@ -142,7 +147,7 @@ class ExploreEnv(gym.Env):
         for obj, adr in zip(self.objects, self._obj_qadr):
             xy = np.asarray(obj.xy) + self._rng.uniform(-JITTER, JITTER, 2)
             d.qpos[adr:adr + 7] = [*xy, sc.TABLE_TOP + obj.half_height, 1, 0, 0, 0]
-        start = self._rng.uniform([-0.12, -0.12, 0.03], [0.12, 0.12, 0.10])
+        start = self._rng.uniform([-0.12, -0.12, self._start_z], [0.12, 0.12, self._start_z + 0.06])
         d.qpos[self._carrier_qadr] = start
         d.qpos[self._finger_qadr] = [OPEN_WIDTH, -OPEN_WIDTH]
         self._target = start.copy()
