@@ -49,22 +49,25 @@ def task58():
 def test_each_variant_completes_a_short_run_on_task_58(task58, tmp_path, name):
     env, decoder = task58
     variant = make_variant(name, explore_steps=40)
-    cfg = DSRLConfig(total_env_steps=80, eval_every=40, eval_episodes=1, checkpoint_every=40, replay_capacity=100)
+    # 40-step episodes; the run stops at 60 env steps, inside the second episode
+    cfg = DSRLConfig(total_env_steps=60, eval_every=1000, eval_episodes=1, checkpoint_every=40, replay_capacity=100)
     learner, state = train_dsrl(env, decoder, decoder.noise_space("tiled"), variant, SMALL, cfg, tmp_path, progress=False)
-    assert state.env_step == 80 and state.episode == 2 and state.transitions == 4
-    # updates start once 20 warm-up env steps are collected: all 4 transitions x utd 2
-    assert state.updates == learner.num_updates == 8
-    evals = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines() if '"eval"' in x]
-    assert [e["env_step"] for e in evals] == [0, 40, 80] and all(0 <= e["success_rate"] <= 1 for e in evals)
-    base = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines() if '"base"' in x]
+    assert state.env_step == 60 and state.episode == 2 and state.transitions == 3
+    # updates start once 20 warm-up env steps are collected: all 3 transitions x utd 2
+    assert state.updates == learner.num_updates == 6
+    records = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    evals = [r for r in records if r["kind"] == "eval"]
+    assert [e["env_step"] for e in evals] == [0, 60] and all(0 <= e["success_rate"] <= 1 for e in evals)
+    base = [r for r in records if r["kind"] == "base"]
     assert len(base) == 1 and base[0]["episodes"] == 1 and state.base == {k: base[0][k] for k in state.base}
+    assert [r["env_step"] for r in records if r["kind"] == "episode"] == [40, 60]
     assert (tmp_path / "checkpoints" / "latest.json").is_file()
     assert any((tmp_path / "tensorboard").iterdir())
-    tensors, meta = load_tensors(tmp_path / "checkpoints" / "step_000000080" / "learner.safetensors")
+    tensors, meta = load_tensors(tmp_path / "checkpoints" / "step_000000060" / "learner.safetensors")
     assert meta["learner"]["kind"] == learner.kind
     assert (learner.spec.tactile_shape is not None) == variant.tactile_state
     if name == "explore-then-exploit":
-        assert not learner.bonus_enabled  # 80 > 40 explore steps: exploiting by the end
+        assert not learner.bonus_enabled  # 60 > 40 explore steps: exploiting by the end
 
 
 def _run_cli(args, timeout=600):
