@@ -70,19 +70,28 @@ def make_batch(batch_size: int, device: str):
     return buf.sample(batch_size, device)
 
 
-def steps_per_second(update, iters: int, device: str) -> float:
-    """1 / median seconds per call (the median resists this shared machine's noise)."""
-    update()  # warm-up (allocations, cuDNN autotune)
-    times = []
-    for _ in range(iters):
+def interleaved_steps_per_second(updates: dict, iters: int, device: str) -> dict[str, float]:
+    """1 / median seconds per call of each update, timed round-robin.
+
+    Each round times every variant once, so a load spike on this shared
+    machine hits all of them alike; the median then resists the remaining noise.
+    """
+    def timed(update) -> float:
         if device.startswith("cuda"):
             torch.cuda.synchronize()
         t0 = time.perf_counter()
         update()
         if device.startswith("cuda"):
             torch.cuda.synchronize()
-        times.append(time.perf_counter() - t0)
-    return 1.0 / float(np.median(times))
+        return time.perf_counter() - t0
+
+    for update in updates.values():
+        update()  # warm-up (allocations, cuDNN autotune)
+    times: dict[str, list[float]] = {name: [] for name in updates}
+    for _ in range(iters):
+        for name, update in updates.items():
+            times[name].append(timed(update))
+    return {name: 1.0 / float(np.median(t)) for name, t in times.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,19 +109,19 @@ def main(argv: list[str] | None = None) -> int:
     print(f"device={args.device} threads={torch.get_num_threads()} batch={args.batch_size} "
           f"image=64x64 tactile=32x64x3 action={ACTION_DIM} ensemble={cfg.dynamics.num_members}x{cfg.dynamics.hidden}")
 
-    results: dict[str, float] = {}
+    updates = {}
     torch.manual_seed(0)
     sac = SACLearner(SPEC, ACTION_DIM, cfg, args.device)
-    results["ours SAC"] = steps_per_second(lambda: sac.update(batch), args.iters, args.device)
+    updates["ours SAC"] = lambda: sac.update(batch)
     torch.manual_seed(0)
     mis = MaxInfoSACLearner(SPEC, ACTION_DIM, parse_weights("1,1,0"), cfg, args.device)
-    results["ours MaxInfoSAC (batched ensemble)"] = steps_per_second(lambda: mis.update(batch), args.iters, args.device)
+    updates["ours MaxInfoSAC (batched ensemble)"] = lambda: mis.update(batch)
     torch.manual_seed(0)
     loop = MaxInfoSACLearner(SPEC, ACTION_DIM, parse_weights("1,1,0"), cfg, args.device)
     loop.dynamics.net = LoopEnsembleMLP(loop.dynamics.net).to(args.device)
     loop.dynamics_opt = torch.optim.AdamW(loop.dynamics.parameters(), lr=cfg.dynamics.lr,
                                           weight_decay=cfg.dynamics.weight_decay)
-    results["ours MaxInfoSAC (Python loop over members)"] = steps_per_second(lambda: loop.update(batch), args.iters, args.device)
+    updates["ours MaxInfoSAC (Python loop over members)"] = lambda: loop.update(batch)
     # The ensemble step alone (forward, loss, backward, AdamW), where the member loop shows.
     s_in = torch.randn(args.batch_size, mis.encoder.out_dim, device=args.device)
     a_in = torch.rand(args.batch_size, ACTION_DIM, device=args.device) * 2 - 1
@@ -123,13 +132,14 @@ def main(argv: list[str] | None = None) -> int:
             learner.dynamics_opt.zero_grad()
             loss.backward()
             learner.dynamics_opt.step()
-        results[f"ensemble step only ({name})"] = steps_per_second(dyn_step, 20 * args.iters, args.device)
+        updates[f"ensemble step only ({name})"] = dyn_step
     if not args.skip_lerobot:
         from lerobot_sac import make_lerobot_sac_update
 
         lr_update = make_lerobot_sac_update(batch_size=args.batch_size, image_size=64, state_dim=8,
                                             action_dim=ACTION_DIM, hidden=cfg.sac.hidden, device=args.device)
-        results["LeRobot SAC"] = steps_per_second(lr_update, args.iters, args.device)
+        updates["LeRobot SAC"] = lr_update
+    results = interleaved_steps_per_second(updates, args.iters, args.device)
 
     for name, sps in results.items():
         print(f"{name:46s} {sps:8.3f} grad steps/s  ({1000 / sps:8.1f} ms/step)")
