@@ -320,6 +320,12 @@ def load_learner(path: str | Path, device: str | torch.device = "cpu") -> SACLea
     desc = meta["learner"]
     spec = ObservationSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in desc["spec"].items()})
     cfg = from_dict(LearnerConfig, desc["config"])
+    if desc["kind"] == "drq":  # drq.py imports this module, so it registers lazily
+        from tacex_dsrl.drq import DrQLearner
+
+        LEARNERS.setdefault("drq", DrQLearner)
+    if desc["kind"] not in LEARNERS:
+        raise ValueError(f"checkpoint {path} holds an unknown learner kind {desc['kind']!r}; known: {sorted(LEARNERS)}")
     cls = LEARNERS[desc["kind"]]
     if "weights" in desc:
         learner = cls(spec, desc["action_dim"], parse_weights(desc["weights"]), cfg, device)

@@ -121,3 +121,14 @@ def test_dynamics_model_fits_state_transitions_inside_the_learner():
     for _ in range(300):
         last = learner.update(batch)
     assert last["losses/dynamics"] < 0.3 * first["losses/dynamics"]
+
+
+def test_load_learner_rebuilds_a_drq_checkpoint(tmp_path):
+    from tacex_dsrl.drq import DrQLearner
+
+    learner = DrQLearner(SPEC, 3, SMALL)
+    learner.save(tmp_path / "drq.safetensors")
+    loaded = load_learner(tmp_path / "drq.safetensors")
+    batch = make_buffer().sample(4)
+    assert type(loaded) is DrQLearner
+    assert torch.equal(learner.act(batch.obs, deterministic=True), loaded.act(batch.obs, deterministic=True))
