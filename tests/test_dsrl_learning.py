@@ -7,17 +7,11 @@ initial noise). Figures over several seeds: ``benchmarks/dsrl_learning.py``.
 
 import numpy as np
 import pytest
-import torch
 
 import dsrl_toy as toy
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)  # small nets: threading only adds overhead
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _expert_success(open_world: bool, episodes: int = 40) -> float:
