@@ -139,6 +139,11 @@ def main(argv: list[str] | None = None) -> int:
         lr_update = make_lerobot_sac_update(batch_size=args.batch_size, image_size=64, state_dim=8,
                                             action_dim=ACTION_DIM, hidden=cfg.sac.hidden, device=args.device)
         updates["LeRobot SAC"] = lr_update
+        # LeRobot's default CNN (7x7/5x5/3x3/3x3, all stride 2) does ~2.4x fewer conv MACs than the
+        # paper's DrQ stack; with our conv stack in LeRobot the comparison is like for like.
+        updates["LeRobot SAC (our conv stack)"] = make_lerobot_sac_update(
+            batch_size=args.batch_size, image_size=64, state_dim=8, action_dim=ACTION_DIM, hidden=cfg.sac.hidden,
+            device=args.device, drq_cnn=True)
     results = interleaved_steps_per_second(updates, args.iters, args.device)
 
     for name, sps in results.items():
@@ -150,6 +155,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{results['ensemble step only (batched)'] / results['ensemble step only (loop)']:6.3f}x time per step")
     if "LeRobot SAC" in results:
         print(f"ratio  our SAC / LeRobot SAC steps per second    {s / results['LeRobot SAC']:6.3f}x  (goal >= 1.0)")
+        print(f"ratio  our SAC / LeRobot SAC, same conv stack    {s / results['LeRobot SAC (our conv stack)']:6.3f}x")
     return 0
 
 
