@@ -18,12 +18,11 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
-from torch.nn import functional as F
 
 from policies.hub import resolve_pretrained
 from policies.noise import NoiseSpace
 from tacex_dsrl.config import EncoderConfig, SACConfig, from_dict, to_dict
-from tacex_dsrl.networks import Actor, Encoder, concat_features
+from tacex_dsrl.networks import Actor, Encoder, concat_features, resize_uint8
 from tacex_dsrl.types import Observation, ObservationSpec
 
 HEAD_TYPE = "tacex_dsrl_steering_head"
@@ -123,7 +122,7 @@ class SteeringHead(nn.Module):
 
         image = tactile = state = None
         if self.spec.image_shape is not None:
-            image = _resize_uint8(batched("image", torch.uint8), self.spec.image_shape[:2])
+            image = resize_uint8(batched("image", torch.uint8), self.spec.image_shape[:2])
         if self.spec.tactile_shape is not None:
             tactile = batched("tactile", torch.float32)
         if self.spec.state_dim:
@@ -205,13 +204,6 @@ class SteeringHead(nn.Module):
 
 def _shape(spec: ObservationSpec, key: str) -> tuple[int, ...]:
     return {"image": spec.image_shape, "tactile": spec.tactile_shape, "state": (spec.state_dim,)}[key]
-
-
-def _resize_uint8(image: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    if tuple(image.shape[1:3]) == tuple(size):
-        return image
-    x = F.interpolate(image.permute(0, 3, 1, 2).float(), size=tuple(size), mode="area")
-    return x.round_().clamp_(0, 255).to(torch.uint8).permute(0, 2, 3, 1).contiguous()
 
 
 def model_card(head: SteeringHead) -> str:

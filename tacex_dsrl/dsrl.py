@@ -39,6 +39,7 @@ import torch
 from tacex_dsrl.checkpoint import atomic_write, load_tensors, save_tensors
 from tacex_dsrl.config import LearnerConfig
 from tacex_dsrl.learner import SACLearner
+from tacex_dsrl.networks import resize_uint8
 from tacex_dsrl.replay import ReplayBuffer, chunk_return
 from tacex_dsrl.summary import final_return, normalized_auc
 from tacex_dsrl.types import Batch, Observation, ObservationSpec
@@ -110,13 +111,10 @@ def learner_observation(obs: dict[str, Any], spec: ObservationSpec) -> dict[str,
         obs: Env observation dict.
         spec: The learner's modalities (image resized to ``spec.image_shape``).
     """
-    import cv2
-
     out = {}
     if spec.image_shape is not None:
-        img = np.asarray(obs["image"])
-        h, w = spec.image_shape[:2]
-        out["image"] = img if img.shape[:2] == (h, w) else cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+        img = torch.as_tensor(np.asarray(obs["image"]))[None]
+        out["image"] = resize_uint8(img, spec.image_shape[:2])[0].numpy()
     if spec.tactile_shape is not None:
         out["tactile"] = np.asarray(obs["tactile"], dtype=np.float32)
     if spec.state_dim:

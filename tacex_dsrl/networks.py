@@ -34,6 +34,22 @@ def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, act: type[nn.Module]
     return nn.Sequential(*layers)
 
 
+def resize_uint8(image: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """Area-resizes uint8 images (B, H, W, 3) to ``size`` (h, w); a no-op at that size already.
+
+    The DSRL loop and a saved steering head both use this, so a head sees
+    at evaluation exactly the pixels it was trained on.
+
+    Args:
+        image: Channel-last uint8 batch.
+        size: Target (height, width).
+    """
+    if tuple(image.shape[1:3]) == tuple(size):
+        return image
+    x = F.interpolate(image.permute(0, 3, 1, 2).float(), size=tuple(size), mode="area")
+    return x.round_().clamp_(0, 255).to(torch.uint8).permute(0, 2, 3, 1).contiguous()
+
+
 def symlog(x: torch.Tensor) -> torch.Tensor:
     """sign(x) log(1 + |x|): squashes force magnitudes spanning decades."""
     return torch.sign(x) * torch.log1p(x.abs())

@@ -164,3 +164,19 @@ def test_metrics_after_the_checkpoint_are_dropped_on_resume(tmp_path):
         run.log({"env_step": step, "kind": "episode"})
     run.truncate_metrics(40)
     assert [json.loads(x)["env_step"] for x in run.metrics.read_text().splitlines()] == [0, 20, 40]
+
+
+def test_training_and_the_saved_head_see_the_same_pixels():
+    from policies.steering_head import SteeringHead
+    from tacex_dsrl.config import EncoderConfig, SACConfig
+    from tacex_dsrl.dsrl import learner_observation
+
+    spec = ObservationSpec((16, 16, 3), None, 8)
+    rng = np.random.default_rng(0)
+    obs = {"image": rng.integers(0, 256, (56, 56, 3), dtype=np.uint8), "state": rng.normal(size=8)}
+    train_view = learner_observation(obs, spec)["image"]
+    head = SteeringHead(spec, NoiseSpace("tiled", 50, 32), EncoderConfig(image_size=16, cnn_channels=(4,)), SACConfig(hidden=(8,)))
+    head_view = head.observation(obs).image[0].numpy()
+    assert train_view.shape == (16, 16, 3) and np.array_equal(train_view, head_view)
+    # area resize: each output pixel is the mean of a 3.5x3.5 patch, so it stays within the input's range
+    assert train_view.min() >= obs["image"].min() and train_view.max() <= obs["image"].max()
