@@ -11,7 +11,6 @@ policy's own i.i.d. standard Gaussian; with one it is the head's deterministic
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -22,6 +21,7 @@ import torch
 
 from policies.steering_head import SteeringHead
 from policies.vla import VLADecoder, load_decoder
+from tacex_dsrl.summary import success_stderr
 
 
 @dataclass(frozen=True)
@@ -94,17 +94,6 @@ class EvalSummary:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
         return path
-
-
-def success_stderr(successes: int, episodes: int) -> float:
-    """Binomial standard error sqrt(p (1 - p) / n) of a success rate p = successes / n.
-
-    Args:
-        successes: Successful episodes.
-        episodes: All episodes (> 0).
-    """
-    p = successes / episodes
-    return math.sqrt(p * (1 - p) / episodes)
 
 
 def evaluate(

@@ -41,7 +41,7 @@ from tacex_dsrl.config import LearnerConfig
 from tacex_dsrl.learner import SACLearner
 from tacex_dsrl.networks import resize_uint8
 from tacex_dsrl.replay import ReplayBuffer, chunk_return
-from tacex_dsrl.summary import final_return, normalized_auc
+from tacex_dsrl.summary import final_return, normalized_auc, success_stderr
 from tacex_dsrl.types import Batch, Observation, ObservationSpec
 
 
@@ -209,8 +209,8 @@ def _success_rate(env, decoder, choose_noise, episodes: int, seed: int, query_fr
             obs, _, term, trunc, info = execute_chunk(env, decoder, obs, choose_noise(obs), query_frequency)
             done = term or trunc
         successes.append(float(bool(info.get("is_success", False))))
-    p = float(np.mean(successes))
-    return {"success_rate": p, "success_stderr": math.sqrt(p * (1 - p) / episodes), "episodes": episodes}
+    return {"success_rate": float(np.mean(successes)), "success_stderr": success_stderr(sum(successes), episodes),
+            "episodes": episodes}
 
 
 class RunDir:

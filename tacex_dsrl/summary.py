@@ -8,7 +8,20 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import math
+
 import numpy as np
+
+
+def success_stderr(successes: float, episodes: int) -> float:
+    """Binomial standard error sqrt(p (1 - p) / n) of a success rate p = successes / n.
+
+    Args:
+        successes: Successful episodes.
+        episodes: All episodes (> 0).
+    """
+    p = successes / episodes
+    return math.sqrt(p * (1 - p) / episodes)
 
 
 def _integral(steps: Sequence[float], values: Sequence[float], lo: float, hi: float) -> float:
