@@ -13,7 +13,9 @@ def add_selection_arguments(parser: argparse.ArgumentParser) -> None:
     Args:
         parser: The subcommand's parser.
     """
-    parser.add_argument("--preset", default="short", help="experiment sizes: short (minutes) or cpu (default: short)")
+    parser.add_argument("--preset", default="short",
+                        help="experiment sizes: short (the main job, minutes), cpu (the CPU-scale result, tens of "
+                             "minutes per run, resumable) or paper (the authors' sizes, a GPU job) (default: short)")
     parser.add_argument("--out", type=Path, default=None, help="output root (default: runs/explore-<preset>)")
     parser.add_argument("--scenes", default=None, help="comma list of scenes: single, multi (default: the preset's)")
     parser.add_argument("--variants", default=None,
@@ -21,6 +23,8 @@ def add_selection_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", default=None, help="comma list of seeds (default: the preset's)")
     parser.add_argument("--steps", type=int, default=None, help="exploration env steps per run (default: the preset's)")
     parser.add_argument("--offline-updates", type=int, default=None, help="offline SAC updates (default: the preset's)")
+    parser.add_argument("--keep-buffers", action="store_true",
+                        help="keep each run's buffer.safetensors after its offline phase (default: the preset's)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default: 1)")
 
 
@@ -51,6 +55,8 @@ def experiment_config(args: argparse.Namespace):
             changes["seeds"] = tuple(int(s) for s in args.seeds.split(","))
         except ValueError:
             raise ValueError(f"--seeds {args.seeds!r} is not a comma list of integers, e.g. 0,1,2") from None
+    if getattr(args, "keep_buffers", False):
+        changes["keep_buffers"] = True
     for name in ("steps", "offline_updates"):
         value = getattr(args, name)
         if value is not None:
@@ -62,7 +68,9 @@ def experiment_config(args: argparse.Namespace):
 
 
 def env_fn(cfg):
-    """(scene, seed) -> the exploration env, with the experiment's episode length."""
+    """(scene, seed, images) -> the exploration env, with the experiment's episode length."""
     import tasks
 
-    return lambda scene, seed: tasks.make_env(f"explore/{scene}", max_episode_steps=cfg.episode_steps, seed=seed)
+    return lambda scene, seed, images: tasks.make_env(f"explore/{scene}", images=images, seed=seed,
+                                                      max_episode_steps=cfg.episode_steps,
+                                                      start_xy_range=cfg.start_xy_range)

@@ -1,8 +1,9 @@
 """``tacex-dsrl explore``: reward-free TacEx exploration runs (and the random / DrQ baselines).
 
-Runs every (scene, variant, seed) of a preset, or of the ones given, writing
-each run's frozen buffer and metrics, then the interaction-frequency plot.
-``tacex-dsrl offline`` continues from the same output root.
+Runs every (scene, variant, seed) of a preset, or of the ones given: the
+reward-free exploration (resuming from the run's checkpoint if it was
+stopped), then offline SAC on the relabelled buffer; then the summary table
+and the plots. ``tacex-dsrl offline`` re-runs the offline phase on kept buffers.
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         parser: The subcommand's parser.
     """
     add_selection_arguments(parser)
-    parser.add_argument("--resume", action="store_true", help="skip runs whose explore.json already exists")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue: skip finished runs, resume stopped ones from their checkpoint")
     parser.add_argument("--overwrite", action="store_true", help="replace runs that already exist")
 
 
@@ -30,23 +32,28 @@ def run(args: argparse.Namespace) -> int:
     Args:
         args: Parsed options.
     """
+    import shutil
+
     from tacex_dsrl import explore_experiment as ex
-    from tacex_dsrl.plots import plot_interaction
+    from tacex_dsrl.plots import plot_all
+    from tasks.explore.env import pick_place_reward
 
     cfg, root = experiment_config(args)
     todo = [(sc, v, s) for sc in cfg.scenes for v in cfg.variants for s in cfg.seeds]
     for scene, variant, seed in todo:
         out = ex.run_dir(root, scene, variant, seed)
-        if (out / "explore.json").exists():
-            if args.resume:
-                continue
+        if out.exists() and any(out.iterdir()) and not args.resume:
             if not args.overwrite:
-                raise ValueError(f"{str(out)!r} already holds a run; pass --resume to skip it or --overwrite to replace it")
-        r = ex.explore_one(env_fn(cfg), scene, variant, seed, cfg, out)
-        print(f"{scene} {variant} seed {seed}: interaction {r['interaction_frequency']:.3f}, grasps {r['grasp_counts']}, "
-              f"2^H {r['effective_objects']:.2f}, {r['seconds']:.0f} s", flush=True)
+                raise ValueError(f"{str(out)!r} already holds a run; pass --resume to continue it or --overwrite to replace it")
+            shutil.rmtree(out)
+        r = ex.run_one(env_fn(cfg), pick_place_reward, scene, variant, seed, cfg, out)
+        offline = f", offline return {r['final_return']:.3f}" if "final_return" in r else ""
+        print(f"{scene} {variant} seed {seed}: pad contact {r['pad_contact_frequency']:.3f} (last "
+              f"{cfg.tail_fraction:.0%}), hand contact {r['hand_contact_frequency']:.3f}, grasps {r['grasp_counts']}"
+              f"{offline}, {r['seconds']:.0f} s", flush=True)
     summary = ex.summarize(root, cfg)
-    for scene in cfg.scenes:
-        print(f"plot: {plot_interaction(summary, scene, Path(root) / f'{scene}_interaction.png', cfg.curve_window)}")
+    print((Path(root) / "table.md").read_text())
+    for path in plot_all(summary, root, cfg.curve_window):
+        print(f"plot: {path}")
     print(f"runs: {root}")
     return 0

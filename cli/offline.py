@@ -33,6 +33,7 @@ def run(args: argparse.Namespace) -> int:
     from tasks.explore.env import pick_place_reward
 
     cfg, root = experiment_config(args)
+    cfg = ex.dataclasses.replace(cfg, keep_buffers=True)
     for scene in cfg.scenes:
         for variant in (v for v in cfg.variants if v != "drq"):
             for seed in cfg.seeds:

@@ -71,10 +71,18 @@ class DSRLSAC:
 
         Args:
             batch: A replay sample.
-            learner: The learner (phase switches may reconfigure it).
+            learner: The learner.
             env_step: Env steps so far.
         """
         return batch
+
+    def bonus_active(self, env_step: int) -> bool:
+        """Whether the learner's exploration bonus is on at ``env_step`` (always, here).
+
+        Args:
+            env_step: Env steps so far.
+        """
+        return True
 
     def describe(self) -> dict:
         """JSON description for the run config."""
@@ -171,9 +179,11 @@ class ExploreThenExploit(DSRLTacEx):
     explore_steps: int = 100_000
 
     def prepare_batch(self, batch: Batch, learner: SACLearner, env_step: int) -> Batch:
-        exploring = env_step < self.explore_steps
-        learner.bonus_enabled = exploring
+        exploring = self.bonus_active(env_step)
         return batch._replace(rewards=torch.zeros_like(batch.rewards)) if exploring else batch
+
+    def bonus_active(self, env_step: int) -> bool:
+        return env_step < self.explore_steps
 
     def describe(self) -> dict:
         return {**super().describe(), "explore_steps": self.explore_steps}

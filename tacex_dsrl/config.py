@@ -23,6 +23,12 @@ class EncoderConfig:
         tactile_hidden: Tactile encoder MLP widths (paper: 256,256).
         tactile_latent_dim: Size of the tactile feature iota (not in the table;
             50 to match the visual latent).
+        frozen: The actor and critic read a frozen, randomly initialised
+            encoder (`tacex_dsrl.networks.FrozenFeatures`) instead of training
+            one: the authors' reward-free explorer; the CNN/MLP fields above
+            are then unused. The curiosity ensemble shares those features.
+        frozen_dim: Size of each frozen tactile / visual feature (the
+            curiosity ensemble's own frozen encoder too; authors' probe: 64).
     """
 
     image_size: int = 64
@@ -31,6 +37,8 @@ class EncoderConfig:
     tactile_shape: tuple[int, int, int] = (32, 64, 3)
     tactile_hidden: tuple[int, ...] = (256, 256)
     tactile_latent_dim: int = 50  # not in the paper's table; matches visual_latent_dim
+    frozen: bool = False
+    frozen_dim: int = 64
 
 
 @dataclass(frozen=True)
@@ -64,9 +72,14 @@ class SACConfig:
     backup_entropy: bool = True
 
 
+BONUS_MODES = ("maxinfo", "intrinsic")
+AGGREGATIONS = ("log_ratio", "norm")
+TARGET_FEATURES = ("frozen", "critic")
+
+
 @dataclass(frozen=True)
 class DynamicsConfig:
-    """Ensemble dynamics model and the information-gain temperature lambda.
+    """Ensemble dynamics model, its information gain, and the temperature lambda.
 
     Args:
         num_members: Ensemble size (paper: 5).
@@ -76,9 +89,22 @@ class DynamicsConfig:
         predict_reward: Also predict the reward (paper: yes).
         lambda_lr: Learning rate of lambda (paper: 3e-4).
         init_lambda: Initial lambda (paper: 1.0).
-        normalizer_momentum: EMA momentum of the target normalizer; per-dimension
-            scales make the modalities' disagreements comparable (MaxInfoRL
-            normalizes its model outputs the same way).
+        bonus: ``"maxinfo"``: eq. (4), lambda times the z-scored information
+            gain in the critic target and the actor objective, lambda
+            auto-tuned (the paper's DSRL-TacEx); ``"intrinsic"``: the
+            z-scored information gain is added to the SAC reward, no lambda
+            (the authors' reward-free explorer).
+        aggregation: ``"log_ratio"``: per modality the mean over dimensions of
+            log(1 + (sigma_d / aleatoric_std)^2) (the authors' code);
+            ``"norm"``: eq. (4)'s ||sigma^k||.
+        aleatoric_std: sigma_al of the log-ratio, in standardized target units
+            (authors' code: 1e-3).
+        targets: ``"frozen"``: the ensemble reads and predicts features of a
+            frozen, randomly initialised encoder (stationary targets, as the
+            authors' explorer; size ``EncoderConfig.frozen_dim``);
+            ``"critic"``: the critic-trained encoder's.
+        std_floor: Floor of the cumulative standard deviations that
+            standardize ensemble inputs and targets.
     """
 
     num_members: int = 5
@@ -88,7 +114,20 @@ class DynamicsConfig:
     predict_reward: bool = True
     lambda_lr: float = 3e-4
     init_lambda: float = 1.0
-    normalizer_momentum: float = 0.01
+    bonus: str = "maxinfo"
+    aggregation: str = "log_ratio"  # chosen by measurement: tests/test_curiosity.py, see README
+    aleatoric_std: float = 1e-3
+    targets: str = "frozen"
+    std_floor: float = 1e-2
+
+    def __post_init__(self) -> None:
+        for name, accepted in (("bonus", BONUS_MODES), ("aggregation", AGGREGATIONS), ("targets", TARGET_FEATURES)):
+            if getattr(self, name) not in accepted:
+                raise ValueError(f"dynamics {name} {getattr(self, name)!r} is not one of {', '.join(accepted)}")
+        if self.num_members < 2:
+            raise ValueError(f"an ensemble needs at least 2 members to disagree, got num_members={self.num_members}")
+        if self.aleatoric_std <= 0 or self.std_floor <= 0:
+            raise ValueError(f"aleatoric_std and std_floor must be positive, got {self.aleatoric_std}, {self.std_floor}")
 
 
 @dataclass(frozen=True)

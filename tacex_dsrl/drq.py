@@ -57,9 +57,9 @@ class DrQLearner(SACLearner):
         super().__init__(spec, action_dim, cfg or LearnerConfig(), device)
         self.pad = pad
 
-    def update(self, batch: Batch) -> dict[str, float]:
-        """One SAC step on a batch whose images are randomly shifted."""
+    def augment(self, batch: Batch) -> Batch:
+        """The batch with s and s' images randomly shifted, independently."""
         def aug(obs: Observation) -> Observation:
             return obs._replace(image=random_shift(obs.image, self.pad))
 
-        return super().update(batch._replace(obs=aug(batch.obs), next_obs=aug(batch.next_obs)))
+        return batch._replace(obs=aug(batch.obs), next_obs=aug(batch.next_obs))

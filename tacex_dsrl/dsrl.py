@@ -62,6 +62,8 @@ class DSRLVariant(Protocol):
 
     def prepare_batch(self, batch: Batch, learner: SACLearner, env_step: int) -> Batch: ...
 
+    def bonus_active(self, env_step: int) -> bool: ...
+
 
 @dataclass(frozen=True)
 class DSRLConfig:
@@ -399,7 +401,7 @@ def train_episode(env, decoder, noise_space, variant, learner, buffer, spec, sta
             update_info: dict[str, float] = {}
             for _ in range(tcfg.utd):
                 batch = variant.prepare_batch(buffer.sample(tcfg.batch_size, learner.device), learner, state.env_step)
-                update_info = learner.update(batch)
+                update_info = learner.update(batch, bonus=variant.bonus_active(state.env_step))
                 state.updates += 1
                 check_finite(update_info, state.env_step, run)
             for key, value in update_info.items():

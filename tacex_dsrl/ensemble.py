@@ -1,9 +1,10 @@
 """Ensemble dynamics model: all members in one batched call, member axis first.
 
 Each member maps (s, a) to the next state's features per modality and the
-reward. Targets are normalized per dimension by running statistics so that
-the disagreement of modalities with different scales is comparable; the
-disagreement sigma^k is taken in that normalized space.
+reward. Targets are standardized per dimension by cumulative running
+statistics (`RunningStats`) so that the disagreement of modalities with
+different scales is comparable; the disagreement sigma^k is taken in that
+standardized space.
 """
 
 from __future__ import annotations
@@ -87,32 +88,51 @@ class EnsembleMLP(nn.Module):
         return x
 
 
-class RunningNormalizer(nn.Module):
-    """Per-dimension EMA mean and variance, stored as buffers (saved with the model).
+class RunningStats(nn.Module):
+    """Cumulative per-dimension mean and variance over everything seen, with a std floor.
+
+    Statistics accumulate over the whole run (Chan et al.'s parallel update),
+    never over one batch: a dimension that is constant for thousands of steps
+    (a force map off contact) keeps std = ``floor`` and standardizes to a
+    bounded value, instead of dividing by a batch variance of zero. Stored as
+    float64 buffers, saved with the model.
 
     Args:
         dim: Number of dimensions.
-        momentum: EMA momentum of each update.
+        floor: Smallest standard deviation used by ``normalize``.
     """
 
-    def __init__(self, dim: int, momentum: float) -> None:
+    def __init__(self, dim: int, floor: float) -> None:
         super().__init__()
-        self.momentum = momentum
-        self.register_buffer("mean", torch.zeros(dim))
-        self.register_buffer("var", torch.ones(dim))
-        self.register_buffer("count", torch.zeros((), dtype=torch.long))
+        self.floor = floor
+        self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
+        self.register_buffer("m2", torch.zeros(dim, dtype=torch.float64))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
 
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
-        """Folds the batch x (B, dim) into the statistics (the first batch sets them)."""
-        m = self.momentum if self.count > 0 else 1.0
-        self.mean.lerp_(x.mean(0), m)
-        self.var.lerp_(x.var(0, unbiased=False), m)
-        self.count += 1
+        """Folds the batch x (B, dim) into the cumulative statistics."""
+        x = x.detach().to(torch.float64).reshape(-1, self.mean.numel())
+        n = x.shape[0]
+        if n == 0:
+            return
+        b_mean = x.mean(0)
+        b_m2 = ((x - b_mean) ** 2).sum(0)
+        total = self.count + n
+        delta = b_mean - self.mean
+        self.mean += delta * (n / total)
+        self.m2 += b_m2 + delta ** 2 * (self.count * n / total)
+        self.count.fill_(total)
+
+    @property
+    def std(self) -> torch.Tensor:
+        """Population std of everything seen, floored (float32)."""
+        var = self.m2 / self.count.clamp_min(1.0)
+        return var.sqrt().clamp_min(self.floor).float()
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
-        """(x - mean) / std, std floored at 1e-3 so constant targets stay finite."""
-        return (x - self.mean) / self.var.clamp_min(1e-6).sqrt()
+        """(x - mean) / max(std, floor), in x's dtype."""
+        return (x - self.mean.to(x.dtype)) / self.std.to(x.dtype)
 
 
 class EnsembleDynamics(nn.Module):
@@ -122,7 +142,7 @@ class EnsembleDynamics(nn.Module):
         in_dim: Size of s.
         action_dim: Size of a.
         modality_dims: Ordered modality name -> feature size of its prediction target.
-        cfg: Ensemble size, widths, reward prediction, normalizer momentum.
+        cfg: Ensemble size, widths, reward prediction, std floor.
     """
 
     def __init__(self, in_dim: int, action_dim: int, modality_dims: dict[str, int], cfg: DynamicsConfig) -> None:
@@ -132,12 +152,15 @@ class EnsembleDynamics(nn.Module):
             self.modality_dims["reward"] = 1
         out_dim = sum(self.modality_dims.values())
         self.net = EnsembleMLP(cfg.num_members, in_dim + action_dim, cfg.hidden, out_dim)
-        self.normalizer = RunningNormalizer(out_dim, cfg.normalizer_momentum)
+        self.normalizer = RunningStats(out_dim, cfg.std_floor)
 
     def forward(self, s: torch.Tensor, a: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Normalized member predictions: modality name -> (E, B, dim)."""
-        out = self.net(torch.cat([s, a], dim=-1))
-        return dict(zip(self.modality_dims, out.split(list(self.modality_dims.values()), dim=-1)))
+        """Standardized member predictions: modality name -> (E, B, dim)."""
+        return self.split(self.net(torch.cat([s, a], dim=-1)))
+
+    def split(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Splits (..., out_dim) into modality name -> (..., dim) in the model's output order."""
+        return dict(zip(self.modality_dims, x.split(list(self.modality_dims.values()), dim=-1)))
 
     def targets(self, next_feats: dict[str, torch.Tensor], rewards: torch.Tensor) -> torch.Tensor:
         """Concatenates the raw targets (B, out_dim) in the model's output order."""

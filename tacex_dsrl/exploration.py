@@ -1,53 +1,71 @@
-"""Reward-free exploration (paper section 4.1): a flat collect-and-update loop.
+"""Reward-free exploration (paper section 4.1): a flat collect-and-update loop that can resume.
 
 The env is any gymnasium env with dict observations (``image``, ``tactile``,
-``state``) whose step ``info`` reports ``touched``, ``grasped`` (bool per
-object), ``object_pos`` (n_objects, 3) and ``task_reward``, as
-``tasks.explore`` does. The loop stores every transition with zero reward
-(``reward="none"``, TacEx exploration and the random baseline) or the task
-reward (``reward="task"``, the DrQ baseline), and keeps the object positions
-after the step and the touched/grasped flags as buffer extras, so the buffer
-can be relabelled and its metrics recomputed later.
+``state``) whose step ``info`` reports ``pad_contact``, ``touched``,
+``grasped`` (bool per object), ``object_pos`` (n_objects, 3) and
+``task_reward``, as ``tasks.explore`` does. The loop stores every transition
+with zero reward (``reward="none"``: TacEx exploration, whose learner adds its
+own intrinsic reward, and the random baseline) or the task reward
+(``reward="task"``, the DrQ baseline). The per-step flags, the object
+positions after the step, the episode starts and the task reward are buffer
+extras, so the buffer alone holds the run's log: it can be relabelled and
+its metrics recomputed later.
+
+A run can stop at any checkpoint (taken at episode ends) and continue
+bit for bit: the checkpoint holds the learner, the buffer, every random
+stream (torch, the action sampler, the replay sampler, the env's reset
+generator) and the history of logged scalars.
 
 This module never imports ``tasks``; callers pass envs in.
 """
 
 from __future__ import annotations
 
+import json
+import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
 
+from tacex_dsrl.checkpoint import atomic_write
 from tacex_dsrl.config import TrainConfig
 from tacex_dsrl.learner import SACLearner
 from tacex_dsrl.replay import ReplayBuffer
 from tacex_dsrl.types import Observation, ObservationSpec
 
 REWARD_MODES = ("none", "task")
+FLAGS = ("pad_contact", "touched", "grasped")
+HISTORY_KEYS = ("temperature/alpha", "bonus/lambda", "bonus/gain_z_spread", "bonus/intrinsic_reward",
+                "losses/dynamics", "losses/critic")
 
 
 @dataclass
 class ExplorationLog:
-    """What an exploration run observed, one row per env step.
+    """What an exploration run observed, one row per env step (read back from the buffer).
 
     Args:
-        touched: bool (steps, n_objects).
-        grasped: bool (steps, n_objects).
+        pad_contact: bool (steps, n_objects), the tactile pads sense object i.
+        touched: bool (steps, n_objects), any hand geom touches object i.
+        grasped: bool (steps, n_objects), the strict grasp.
         episode_starts: bool (steps,), True on an episode's first step.
-        task_rewards: float (steps,), the task reward the env reported (logged
-            even when it was not given to the learner).
+        task_rewards: float (steps,), the task reward the env reported.
         info: The last update's logging info.
+        history: Logged scalars (alpha, lambda, bonus spread, losses) every ``log_every`` steps.
         grad_steps: Number of learner updates.
-        seconds: Wall-clock time of the run.
+        seconds: Wall-clock time of the run, over all its sittings.
     """
 
+    pad_contact: np.ndarray
     touched: np.ndarray
     grasped: np.ndarray
     episode_starts: np.ndarray
     task_rewards: np.ndarray
     info: dict[str, float] = field(default_factory=dict)
+    history: list[dict] = field(default_factory=list)
     grad_steps: int = 0
     seconds: float = 0.0
 
@@ -74,16 +92,17 @@ def to_observation(obs: dict[str, np.ndarray], spec: ObservationSpec) -> Observa
 
 
 def make_buffer(spec: ObservationSpec, action_dim: int, n_objects: int, capacity: int, seed: int = 0) -> ReplayBuffer:
-    """A replay buffer with the exploration extras (object positions, touched, grasped).
+    """A replay buffer with the exploration extras (object positions, contact flags, episode starts, task reward).
 
     Args:
         spec: Observation modalities stored.
         action_dim: Size of the action.
         n_objects: Objects in the scene.
-        capacity: Transitions kept.
+        capacity: Transitions kept (a run's log is read back from it, so give it the run's steps).
         seed: Sampling seed.
     """
-    extras = {"next_object_pos": (n_objects, 3), "touched": (n_objects,), "grasped": (n_objects,)}
+    extras = {"next_object_pos": (n_objects, 3), **{f: (n_objects,) for f in FLAGS},
+              "episode_start": (), "task_reward": ()}
     return ReplayBuffer(spec, action_dim, capacity, seed=seed, extras=extras)
 
 
@@ -92,52 +111,166 @@ def _select(obs: dict, spec: ObservationSpec) -> dict:
     return {k: obs[k] for k in keys}
 
 
+@dataclass
+class _Progress:
+    step: int = 0
+    grad_steps: int = 0
+    seconds: float = 0.0
+    history: list[dict] = field(default_factory=list)
+    info: dict[str, float] = field(default_factory=dict)
+
+
 def run_exploration(env, learner: SACLearner | None, buffer: ReplayBuffer, steps: int, cfg: TrainConfig,
-                    seed: int = 0, reward: str = "none") -> ExplorationLog:
+                    seed: int = 0, reward: str = "none", checkpoint_dir: Path | None = None,
+                    checkpoint_every: int = 0, log_every: int = 500,
+                    behaviour: Callable[[dict, bool], np.ndarray] | None = None) -> ExplorationLog:
     """Collects ``steps`` env steps, updating ``learner`` ``cfg.utd`` times per step after warm-up.
 
+    With ``checkpoint_dir``, a checkpoint is written there at the first episode
+    end after every ``checkpoint_every`` steps, and a run that finds one
+    continues from it (pass a fresh learner and buffer: both are restored).
+
     Args:
-        env: Dict-observation env reporting touched/grasped/object_pos/task_reward.
+        env: Dict-observation env reporting pad_contact/touched/grasped/object_pos/task_reward.
         learner: The exploring learner; None is the random-action baseline.
-        buffer: Receives every transition (built with `make_buffer`).
+        buffer: Receives every transition (built with `make_buffer`, capacity >= steps).
         steps: Env steps.
         cfg: Discount, batch size, utd and warm-up (random actions before it).
-        seed: Seed of the first reset and of the random actions.
+        seed: Seed of the first reset; the action sampler gets its own stream spawned from it.
         reward: ``"none"`` stores zero reward (reward-free), ``"task"`` the env's.
+        checkpoint_dir: Where checkpoints live (None: no checkpoints).
+        checkpoint_every: Env steps between checkpoints (0: none).
+        log_every: Env steps between rows of the logged-scalar history.
+        behaviour: (obs, episode_start) -> action, the actions without a learner
+            (or before its warm-up ends); default uniform random in [-1, 1].
 
     Returns:
         The run's ExplorationLog.
     """
     if reward not in REWARD_MODES:
         raise ValueError(f"unknown reward mode {reward!r}; accepted: {', '.join(REWARD_MODES)}")
-    rng, start = np.random.default_rng(seed), time.perf_counter()
-    adim = env.action_space.shape[0]
-    rows: dict[str, list] = {"touched": [], "grasped": [], "episode_starts": [], "task_rewards": []}
-    log = ExplorationLog(*(np.zeros(0) for _ in range(4)))
-    obs, _ = env.reset(seed=seed)
-    first = True
-    for t in range(steps):
-        if learner is None or t < cfg.warmup_steps:
+    if buffer.capacity < steps:
+        raise ValueError(f"the buffer holds {buffer.capacity} transitions, fewer than the run's {steps} steps")
+    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
+    prog = _Progress()
+    if checkpoint_dir is not None and (Path(checkpoint_dir) / "state.json").exists():
+        prog = _restore(Path(checkpoint_dir), env, learner, buffer, rng)
+    start, adim = time.perf_counter() - prog.seconds, env.action_space.shape[0]
+    obs, _ = env.reset(seed=seed) if prog.step == 0 else env.reset()
+    first, next_checkpoint = True, (prog.step // checkpoint_every + 1) * checkpoint_every if checkpoint_every else 0
+    while prog.step < steps:
+        t = prog.step
+        if (learner is None or t < cfg.warmup_steps) and behaviour is not None:
+            action = np.asarray(behaviour(obs, first), np.float32)
+        elif learner is None or t < cfg.warmup_steps:
             action = rng.uniform(-1.0, 1.0, adim).astype(np.float32)
         else:
             action = learner.act(to_observation(obs, buffer.spec))[0].cpu().numpy()
         next_obs, task_r, terminated, truncated, info = env.step(action)
         r = 0.0 if reward == "none" else float(task_r)
-        extras = {"next_object_pos": info["object_pos"], "touched": info["touched"], "grasped": info["grasped"]}
+        extras = {"next_object_pos": info["object_pos"], **{f: info[f] for f in FLAGS},
+                  "episode_start": float(first), "task_reward": float(task_r)}
         buffer.add(_select(obs, buffer.spec), action, r, cfg.discount, terminated, _select(next_obs, buffer.spec), extras)
-        for key, value in (("touched", info["touched"]), ("grasped", info["grasped"]),
-                           ("episode_starts", first), ("task_rewards", float(task_r))):
-            rows[key].append(value)
-        first = terminated or truncated
-        obs = env.reset()[0] if first else next_obs
+        prog.step += 1
         if learner is not None and t >= cfg.warmup_steps:
             for _ in range(cfg.utd):
-                log.info = learner.update(buffer.sample(cfg.batch_size, learner.device))
-                log.grad_steps += 1
-    log.touched, log.grasped = np.array(rows["touched"], bool), np.array(rows["grasped"], bool)
-    log.episode_starts, log.task_rewards = np.array(rows["episode_starts"], bool), np.array(rows["task_rewards"])
-    log.seconds = time.perf_counter() - start
-    return log
+                prog.info = learner.update(buffer.sample(cfg.batch_size, learner.device))
+                prog.grad_steps += 1
+        if prog.step % log_every == 0 and prog.info:
+            prog.history.append({"step": prog.step, **{k: prog.info[k] for k in HISTORY_KEYS if k in prog.info}})
+        first = terminated or truncated
+        if first and checkpoint_every and checkpoint_dir is not None and prog.step >= next_checkpoint and prog.step < steps:
+            prog.seconds = time.perf_counter() - start
+            _save(Path(checkpoint_dir), prog, env, learner, buffer, rng)
+            next_checkpoint = (prog.step // checkpoint_every + 1) * checkpoint_every
+        obs = env.reset()[0] if first else next_obs
+    prog.seconds = time.perf_counter() - start
+    return read_log(buffer, prog.info, prog.history, prog.grad_steps, prog.seconds)
+
+
+def read_log(buffer: ReplayBuffer, info: dict | None = None, history: list | None = None, grad_steps: int = 0,
+             seconds: float = 0.0) -> ExplorationLog:
+    """The ExplorationLog a buffer made by `make_buffer` holds (the filled part, in order)."""
+    flags = {f: buffer.extra(f) > 0.5 for f in FLAGS}
+    return ExplorationLog(**flags, episode_starts=buffer.extra("episode_start") > 0.5,
+                          task_rewards=buffer.extra("task_reward").astype(np.float64), info=dict(info or {}),
+                          history=list(history or []), grad_steps=grad_steps, seconds=seconds)
+
+
+def _save(root: Path, prog: _Progress, env, learner: SACLearner | None, buffer: ReplayBuffer, rng) -> None:
+    """Writes a complete checkpoint to root/tmp, then swaps it in: a kill leaves the old one whole."""
+    tmp, old = root.with_name(root.name + ".tmp"), root.with_name(root.name + ".old")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    buffer.save(tmp / "buffer.safetensors")
+    if learner is not None:
+        learner.save(tmp / "learner.safetensors")
+    state = {"step": prog.step, "grad_steps": prog.grad_steps, "seconds": prog.seconds, "history": prog.history,
+             "info": prog.info, "action_rng": rng.bit_generator.state,
+             "env_rng": env.unwrapped.get_rng_state(), "torch_rng": torch.get_rng_state().tolist()}
+    atomic_write(tmp / "state.json", lambda p: Path(p).write_text(json.dumps(state)))
+    if root.exists():
+        root.rename(old)
+    tmp.rename(root)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _restore(root: Path, env, learner: SACLearner | None, buffer: ReplayBuffer, rng):
+    state = json.loads((root / "state.json").read_text())
+    restored = ReplayBuffer.load(root / "buffer.safetensors")
+    if restored.spec != buffer.spec or restored.capacity != buffer.capacity or restored.extras != buffer.extras:
+        raise ValueError(f"the checkpoint in {root} was written by a run with another buffer "
+                         f"({restored.spec}, capacity {restored.capacity}); resume with the same settings or start afresh")
+    buffer.__dict__.update(restored.__dict__)
+    if learner is not None:
+        learner.load(root / "learner.safetensors")
+    rng.bit_generator.state = state["action_rng"]
+    env.unwrapped.set_rng_state(state["env_rng"])
+    torch.set_rng_state(torch.tensor(state["torch_rng"], dtype=torch.uint8))
+    return _Progress(state["step"], state["grad_steps"], state["seconds"], state["history"], state["info"])
+
+
+@torch.no_grad()
+def contact_diagnostics(learner, buffer: ReplayBuffer, n: int = 256, seed: int = 0) -> dict:
+    """The learner's information gain on pad-contact transitions against free-space ones.
+
+    Free transitions are those whose hand touches nothing. Each modality gets
+    ``sigma_contact`` / ``sigma_free`` (mean ||sigma^k||, standardized targets)
+    and ``gain_contact`` / ``gain_free`` (mean I^k of the learner's aggregation),
+    plus the z-scored weighted bonus on each set and its spread over the buffer.
+
+    Args:
+        learner: A learner with ``information_gain`` (MaxInfoSAC); others give {}.
+        buffer: An exploration buffer (`make_buffer`).
+        n: At most this many transitions of each kind.
+        seed: Seed of the subsample.
+
+    Returns:
+        ``{"modalities": {name: {sigma_contact, sigma_free, gain_contact, gain_free}}, "bonus_contact",
+        "bonus_free", "bonus_spread", "n_contact", "n_free"}``, or {} without an ensemble or contact data.
+    """
+    if not hasattr(learner, "information_gain") or len(buffer) == 0:
+        return {}
+    rng = np.random.default_rng(seed)
+    pad = buffer.extra("pad_contact").any(-1) > 0.5 if "pad_contact" in buffer.extras else np.zeros(len(buffer), bool)
+    free = ~(buffer.extra("touched").any(-1) > 0.5) & ~pad
+    sets = {"contact": np.flatnonzero(pad), "free": np.flatnonzero(free)}
+    if not len(sets["contact"]) or not len(sets["free"]):
+        return {"n_contact": int(len(sets["contact"])), "n_free": int(len(sets["free"]))}
+    out: dict = {"modalities": {}}
+    for name, idx in sets.items():
+        idx = rng.choice(idx, size=min(n, len(idx)), replace=False)
+        b = buffer.batch_at(idx, learner.device)
+        g = learner.information_gain(b.obs, b.actions)
+        out[f"bonus_{name}"] = g["bonus"].mean().item()
+        out[f"n_{name}"] = int(len(sets[name]))
+        for key, value in g.items():
+            if "/" in key and not key.endswith("/gain"):
+                kind, mod = key.split("/")
+                out["modalities"].setdefault(mod, {})[f"{kind}_{name}"] = value.mean().item()
+    sample = buffer.batch_at(rng.integers(0, len(buffer), min(n, len(buffer))), learner.device)
+    out["bonus_spread"] = learner.information_gain(sample.obs, sample.actions)["bonus"].std().item()
+    return out
 
 
 def evaluate_policy(env, learner: SACLearner, episodes: int, seed: int = 10_000) -> float:

@@ -5,19 +5,22 @@ Layout under an output root::
     <root>/<scene>/<variant>/seed<k>/buffer.safetensors   frozen exploration data
                                      explore.json          metrics of the run
                                      offline.json          offline SAC evaluations
-    <root>/summary.json, <root>/table.md, <root>/*.png
+    <root>/summary.json, <root>/table.md (the selection run last), <root>/<scene>_summary.json,
+    <root>/<scene>_table.md, <root>/*.png
 
 Variants are the weight strings of eq. (4) ("0,1,0", ...), ``random`` (uniform
 random actions) and ``drq`` (DrQ online on the task reward, the online
 baseline: it is evaluated, not trained offline). Envs come from the caller's
-``env_fn(scene, seed)``, rewards from ``reward_fn(scene)``; nothing here
-imports ``tasks``.
+``env_fn(scene, seed, images)``, rewards from ``reward_fn(scene)``; nothing
+here imports ``tasks``. A run that is stopped resumes from its
+``checkpoint/``; a finished run (explore.json, offline.json) is skipped.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,9 +30,10 @@ import torch
 
 from tacex_dsrl import metrics
 from tacex_dsrl.config import DynamicsConfig, EncoderConfig, LearnerConfig, SACConfig, TrainConfig, to_dict
-from tacex_dsrl.exploration import evaluate_policy, make_buffer, run_exploration, spec_of
+from tacex_dsrl.exploration import contact_diagnostics, evaluate_policy, make_buffer, run_exploration, spec_of
 from tacex_dsrl.offline import FrozenBuffer, relabel, train_offline
 from tacex_dsrl.replay import ReplayBuffer
+from tacex_dsrl.weights import parse_weights
 
 WEIGHT_VARIANTS = ("0,1,0", "1,1,0", "1,0,0", "0,0,1", "0,1,1", "1,1,1")  # paper's (w_v, w_iota, w_z)
 BASELINES = ("random", "drq")
@@ -37,19 +41,31 @@ VARIANTS = WEIGHT_VARIANTS + BASELINES
 
 
 def cpu_learner_config() -> LearnerConfig:
-    """The reduced learner the CPU experiment uses (paper sizes cost ~0.4-1 s per update here).
+    """The learner the CPU experiment uses (``cpu`` preset), as measured in shared/EXPLORATION-NOTES.md.
 
-    Deviations from the paper's table, all for CPU time: CNN channels (8, 8)
-    instead of (32, 32, 32, 32), visual/tactile latents 32, tactile MLP (64,),
-    actor/critic MLPs (64, 64), dynamics members (64, 64), batch 32, UTD 1,
-    warm-up 100 steps, discount 0.99 (per 50 ms step, episodes of 50 steps;
-    the paper's 0.999 is for LIBERO chunks).
+    The authors' reward-free explorer: a frozen random encoder shared by the
+    actor, the critic and the ensemble, and the z-scored information gain as
+    the SAC reward. Deviations from the paper's table, all for CPU time:
+    actor/critic MLPs (128, 128), dynamics members (128, 128), batch 128,
+    UTD 1, warm-up 2000 steps (the authors': 10k), discount 0.99 per 50 ms
+    step (the paper's 0.999 is per LIBERO env step of DSRL chunks). DrQ
+    trains its own encoder of CNN channels (8, 8) and latents 32.
     """
     return LearnerConfig(
-        encoder=EncoderConfig(cnn_channels=(8, 8), visual_latent_dim=32, tactile_hidden=(64,), tactile_latent_dim=32),
-        sac=SACConfig(hidden=(64, 64)),
-        dynamics=DynamicsConfig(hidden=(64, 64)),
-        train=TrainConfig(batch_size=32, discount=0.99, utd=1, warmup_steps=100, query_frequency=1),
+        encoder=EncoderConfig(cnn_channels=(8, 8), visual_latent_dim=32, tactile_hidden=(64,), tactile_latent_dim=32,
+                              frozen=True),
+        sac=SACConfig(hidden=(128, 128), actor_lr=3e-4),
+        dynamics=DynamicsConfig(hidden=(128, 128), bonus="intrinsic"),
+        train=TrainConfig(batch_size=128, discount=0.99, utd=1, warmup_steps=2000, query_frequency=1),
+    )
+
+
+def paper_learner_config() -> LearnerConfig:
+    """The paper's and authors' sizes (a GPU job): paper encoders and MLPs, batch 256, 10k warm-up, UTD 1."""
+    return LearnerConfig(
+        encoder=EncoderConfig(frozen=True),
+        dynamics=DynamicsConfig(bonus="intrinsic"),
+        train=TrainConfig(batch_size=256, discount=0.99, utd=1, warmup_steps=10_000, query_frequency=1),
     )
 
 
@@ -66,30 +82,41 @@ class ExperimentConfig:
         offline_updates: Offline SAC gradient steps per run.
         eval_every: Offline updates between evaluations.
         eval_episodes: Episodes per evaluation.
-        curve_window: Steps per point of the interaction-frequency curve.
+        curve_window: Steps per point of the pad-contact curve.
+        tail_fraction: Share of the run at its end over which the headline
+            pad-contact frequency is measured (where the explorer has learned).
+        checkpoint_every: Env steps between resumable checkpoints (0: none).
+        start_xy_range: Episodes start with the hand within +-this (metres)
+            of the table centre in x and y (0.12: anywhere over the table; 0:
+            right above the single scene's cube, the short preset's cheap problem).
+        keep_buffers: Keep each run's buffer.safetensors after its offline
+            phase (about 1.5 GB per 60k tactile steps; ``tacex-dsrl offline``
+            needs them).
         learner: Learner sizes (default `cpu_learner_config`).
     """
 
     scenes: tuple[str, ...] = ("single", "multi")
     variants: tuple[str, ...] = VARIANTS
-    seeds: tuple[int, ...] = (0, 1)
-    steps: int = 1000
-    episode_steps: int = 50
-    offline_updates: int = 300
-    eval_every: int = 30
-    eval_episodes: int = 1
-    curve_window: int = 100
+    seeds: tuple[int, ...] = (0, 1, 2)
+    steps: int = 60_000
+    episode_steps: int = 100
+    offline_updates: int = 3000
+    eval_every: int = 300
+    eval_episodes: int = 2
+    curve_window: int = 2000
+    tail_fraction: float = 0.2
+    checkpoint_every: int = 10_000
+    start_xy_range: float = 0.12
+    keep_buffers: bool = False
     learner: LearnerConfig = field(default_factory=cpu_learner_config)
 
-
-PRESETS: dict[str, ExperimentConfig] = {
-    # A few minutes on 2 CPU cores: the README's main-job demonstration.
-    "short": ExperimentConfig(scenes=("single",), variants=("0,1,0", "1,0,0", "random"), seeds=(0,), steps=200,
-                              offline_updates=40, eval_every=4, curve_window=50,
-                              learner=dataclasses.replace(cpu_learner_config(), train=dataclasses.replace(
-                                  cpu_learner_config().train, warmup_steps=50))),
-    "cpu": ExperimentConfig(),
-}
+    def __post_init__(self) -> None:
+        check_variants(self.variants)
+        for name in ("steps", "episode_steps", "curve_window", "eval_every", "eval_episodes"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.offline_updates < 0 or self.checkpoint_every < 0:
+            raise ValueError("offline_updates and checkpoint_every must be non-negative")
 
 
 def check_variants(variants) -> tuple[str, ...]:
@@ -104,16 +131,53 @@ def check_variants(variants) -> tuple[str, ...]:
     return tuple(variants)
 
 
+def short_learner_config() -> LearnerConfig:
+    """The main job's learner: `cpu_learner_config` made smaller and more myopic for 30-step episodes."""
+    return LearnerConfig(
+        encoder=EncoderConfig(frozen=True, frozen_dim=32), sac=SACConfig(hidden=(64, 64), actor_lr=3e-4),
+        dynamics=DynamicsConfig(hidden=(64, 64), bonus="intrinsic"),
+        train=TrainConfig(batch_size=64, discount=0.95, utd=1, warmup_steps=500, query_frequency=1))
+
+
+PRESETS: dict[str, ExperimentConfig] = {
+    # A few minutes on 2 CPU cores: the README's main job. The hand starts right above the cube and
+    # episodes last 30 steps, so that 4000 steps are enough to see tactile curiosity seek contact.
+    # No offline phase: at 4000 steps neither variant lifts the cube often enough for a return to show.
+    "short": ExperimentConfig(scenes=("single",), variants=("0,1,0", "random"), seeds=(0, 1), steps=4000,
+                              episode_steps=30, offline_updates=0, eval_every=100, eval_episodes=1,
+                              curve_window=400, checkpoint_every=0, start_xy_range=0.0, keep_buffers=True,
+                              learner=short_learner_config()),
+    # The section 4.1 experiment at CPU scale (tens of minutes per run; resumable).
+    "cpu": ExperimentConfig(),
+    # The authors' sizes (a GPU job): 10k warm-up then 1.5M steps, 5 seeds, paper networks.
+    "paper": ExperimentConfig(seeds=(0, 1, 2, 3, 4), steps=1_500_000, offline_updates=100_000, eval_every=10_000,
+                              eval_episodes=10, curve_window=50_000, checkpoint_every=100_000,
+                              learner=paper_learner_config()),
+}
+
+
+def uses_images(variant: str) -> bool:
+    """Whether a variant's learner reads the camera: a visual weight, or DrQ.
+
+    The others read state and tactile only, so their env never renders (about
+    2000 steps/s instead of about 180 here); the CPU budget rests on it.
+    """
+    if variant == "drq":
+        return True
+    if variant == "random":
+        return False
+    return parse_weights(variant).visual > 0
+
+
 def build_learner(variant: str, spec, action_dim: int, cfg: LearnerConfig):
     """The learner of a variant: MaxInfoSAC with its weights, DrQ, or None for random."""
     from tacex_dsrl.drq import DrQLearner
     from tacex_dsrl.learner import MaxInfoSACLearner
-    from tacex_dsrl.weights import parse_weights
 
     if variant == "random":
         return None
-    if variant == "drq":
-        return DrQLearner(spec, action_dim, cfg)
+    if variant == "drq":  # DrQ's point is the encoder it trains on shifted images
+        return DrQLearner(spec, action_dim, dataclasses.replace(cfg, encoder=dataclasses.replace(cfg.encoder, frozen=False)))
     return MaxInfoSACLearner(spec, action_dim, parse_weights(variant), cfg)
 
 
@@ -123,10 +187,10 @@ def run_dir(root: Path, scene: str, variant: str, seed: int) -> Path:
 
 
 def explore_one(env_fn: Callable, scene: str, variant: str, seed: int, cfg: ExperimentConfig, out: Path) -> dict:
-    """One exploration (or DrQ) run; writes buffer.safetensors and explore.json to ``out``.
+    """One exploration (or DrQ) run; resumes from ``out/checkpoint``; writes buffer.safetensors and explore.json.
 
     Args:
-        env_fn: (scene, seed) -> env.
+        env_fn: (scene, seed, images) -> env.
         scene: Scene name.
         variant: One of `VARIANTS`.
         seed: Run seed (torch, actions, resets).
@@ -137,36 +201,55 @@ def explore_one(env_fn: Callable, scene: str, variant: str, seed: int, cfg: Expe
         The metrics written to explore.json.
     """
     torch.manual_seed(seed)
-    env = env_fn(scene, seed)
-    spec = spec_of(env.observation_space)
+    images = uses_images(variant)
+    env = env_fn(scene, seed, images)
+    spec = spec_of(env.observation_space, ("image", "tactile", "state") if images else ("tactile", "state"))
     adim = env.action_space.shape[0]
     learner = build_learner(variant, spec, adim, cfg.learner)
     buffer = make_buffer(spec, adim, len(env.object_names), cfg.steps, seed)
-    log = run_exploration(env, learner, buffer, cfg.steps, cfg.learner.train, seed,
-                          reward="task" if variant == "drq" else "none")
-    counts = metrics.grasp_counts(log.grasped, log.episode_starts)
-    _, curve = metrics.interaction_curve(log.touched, cfg.curve_window)
-    result = {"scene": scene, "variant": variant, "seed": seed, "steps": cfg.steps, "grad_steps": log.grad_steps,
-              "seconds": log.seconds, "objects": list(env.object_names),
-              "interaction_frequency": metrics.interaction_frequency(log.touched),
-              "interaction_curve": curve.tolist(), "curve_window": cfg.curve_window,
-              "grasp_counts": counts.tolist(), "effective_objects": metrics.effective_objects(counts),
-              "grasp_steps_fraction": float(log.grasped.any(axis=1).mean()),
-              "task_return_per_episode": float(log.task_rewards.sum() / max(1, log.episode_starts.sum()))}
-    if variant == "drq":
-        result["online_return"] = evaluate_policy(env, learner, cfg.eval_episodes * 10, seed=10_000 + seed)
     out.mkdir(parents=True, exist_ok=True)
+    log = run_exploration(env, learner, buffer, cfg.steps, cfg.learner.train, seed,
+                          reward="task" if variant == "drq" else "none", checkpoint_dir=out / "checkpoint",
+                          checkpoint_every=cfg.checkpoint_every, log_every=max(1, cfg.curve_window // 4))
+    result = {"scene": scene, "variant": variant, "seed": seed, "steps": cfg.steps, "grad_steps": log.grad_steps,
+              "seconds": log.seconds, "objects": list(env.object_names), "images": images,
+              **exploration_metrics(log, cfg), "history": log.history,
+              "diagnostics": contact_diagnostics(learner, buffer, seed=seed) if learner is not None else {}}
+    if variant == "drq":
+        result["online_return"] = evaluate_policy(env, learner, cfg.eval_episodes * 5, seed=10_000 + seed)
     buffer.save(out / "buffer.safetensors")
     (out / "explore.json").write_text(json.dumps(result, indent=1))
+    shutil.rmtree(out / "checkpoint", ignore_errors=True)
     env.close()
     return result
 
 
+def exploration_metrics(log, cfg: ExperimentConfig) -> dict:
+    """The section 4.1 metrics of one run's log (pad contact first; hand contact and strict grasps beside it)."""
+    pad_onsets = metrics.grasp_counts(log.pad_contact, log.episode_starts)
+    grasps = metrics.grasp_counts(log.grasped, log.episode_starts)
+    _, curve = metrics.interaction_curve(log.pad_contact, cfg.curve_window)
+    return {
+        "pad_contact_frequency": metrics.tail_frequency(log.pad_contact, cfg.tail_fraction),
+        "pad_contact_frequency_all": metrics.interaction_frequency(log.pad_contact),
+        "pad_contact_per_object": log.pad_contact.mean(axis=0).tolist(),
+        "pad_contact_curve": curve.tolist(), "curve_window": cfg.curve_window,
+        "hand_contact_frequency": metrics.tail_frequency(log.touched, cfg.tail_fraction),
+        "grasp_frequency": metrics.tail_frequency(log.grasped, cfg.tail_fraction),
+        "grasp_counts": grasps.tolist(), "effective_objects": metrics.effective_objects(grasps),
+        "pad_contact_counts": pad_onsets.tolist(), "effective_objects_contact": metrics.effective_objects(pad_onsets),
+        "task_return_per_episode": float(log.task_rewards.sum() / max(1, log.episode_starts.sum())),
+    }
+
+
 def offline_one(env_fn: Callable, reward_fn: Callable, scene: str, seed: int, cfg: ExperimentConfig, out: Path) -> dict:
-    """Relabels a run's frozen buffer and trains SAC offline; writes offline.json.
+    """Relabels a run's frozen buffer and trains SAC offline on state + tactile; writes offline.json.
+
+    Every variant's offline learner reads the same modalities (state and
+    tactile), so offline returns compare the data, not the inputs.
 
     Args:
-        env_fn: (scene, seed) -> env, used only for evaluation episodes.
+        env_fn: (scene, seed, images) -> env, used only for evaluation episodes.
         reward_fn: scene -> object positions (n, n_obj, 3) -> rewards (n,).
         scene: Scene name.
         seed: Run seed.
@@ -180,20 +263,52 @@ def offline_one(env_fn: Callable, reward_fn: Callable, scene: str, seed: int, cf
         raise FileNotFoundError(f"no exploration buffer at {path}; run `tacex-dsrl explore` for it first")
     torch.manual_seed(seed)
     frozen = FrozenBuffer(relabel(ReplayBuffer.load(path), reward_fn(scene)))
-    learner = SACLearner(frozen.spec, frozen.action_dim, cfg.learner)
-    eval_env = env_fn(scene, 10_000 + seed)
+    spec = dataclasses.replace(frozen.spec, image_shape=None)
+    learner = SACLearner(spec, frozen.action_dim, cfg.learner)
+    eval_env = env_fn(scene, 10_000 + seed, False)
     log = train_offline(learner, frozen, cfg.offline_updates, cfg.learner.train.batch_size,
                         lambda lrn: evaluate_policy(eval_env, lrn, cfg.eval_episodes, seed=10_000 + seed), cfg.eval_every)
     eval_env.close()
     result = {"scene": scene, "seed": seed, "updates": cfg.offline_updates, "eval_updates": log.eval_updates,
-              "eval_returns": log.eval_returns, "final_return": log.final_return, "seconds": log.seconds,
+              "eval_returns": log.eval_returns, "final_return": log.final_return, "offline_seconds": log.seconds,
               "relabelled_reward_sum": float(frozen._buffer.fields["rewards"][: len(frozen)].sum())}
     (Path(out) / "offline.json").write_text(json.dumps(result, indent=1))
     return result
 
 
+def run_one(env_fn: Callable, reward_fn: Callable, scene: str, variant: str, seed: int, cfg: ExperimentConfig,
+            out: Path) -> dict:
+    """Explores (resuming), then trains offline on the relabelled buffer; skips what is done.
+
+    Without ``cfg.keep_buffers`` the buffer is deleted once offline.json is written.
+
+    Returns:
+        The run's merged explore.json and offline.json contents.
+    """
+    out = Path(out)
+    result = json.loads((out / "explore.json").read_text()) if (out / "explore.json").exists() else \
+        explore_one(env_fn, scene, variant, seed, cfg, out)
+    if variant != "drq" and cfg.offline_updates and (out / "buffer.safetensors").exists() \
+            and not (out / "offline.json").exists():
+        offline_one(env_fn, reward_fn, scene, seed, cfg, out)
+    if (out / "offline.json").exists():
+        result.update(json.loads((out / "offline.json").read_text()))
+        if not cfg.keep_buffers:
+            (out / "buffer.safetensors").unlink(missing_ok=True)
+    return result
+
+
+SUMMARY_KEYS = ("pad_contact_frequency", "pad_contact_frequency_all", "hand_contact_frequency", "grasp_frequency",
+                "effective_objects", "effective_objects_contact", "final_return", "relabelled_reward_sum",
+                "online_return")
+
+
 def summarize(root: Path, cfg: ExperimentConfig) -> dict:
     """Mean and standard error over seeds of every metric, per scene and variant; writes summary.json, table.md.
+
+    Also the paired per-seed differences of (0,1,0)'s pad-contact frequency
+    against random and against each variant without tactile weight, and per
+    modality the mean ``sigma_contact`` / ``sigma_free`` of the learners.
 
     Args:
         root: The experiment root.
@@ -201,24 +316,59 @@ def summarize(root: Path, cfg: ExperimentConfig) -> dict:
     """
     summary: dict = {"config": to_dict(cfg), "scenes": {}}
     for scene in cfg.scenes:
-        rows = {}
+        rows, per_seed = {}, {}
         for variant in cfg.variants:
-            runs = [_read_run(run_dir(root, scene, variant, s)) for s in cfg.seeds]
-            runs = [r for r in runs if r]
+            runs = {s: _read_run(run_dir(root, scene, variant, s)) for s in cfg.seeds}
+            runs = {s: r for s, r in runs.items() if r}
             if not runs:
                 continue
-            row = {key: metrics.mean_stderr([r[key] for r in runs if key in r])
-                   for key in ("interaction_frequency", "effective_objects", "grasp_steps_fraction", "final_return",
-                               "online_return") if any(key in r for r in runs)}
-            row["grasp_counts"] = np.sum([r["grasp_counts"] for r in runs], axis=0).tolist()
-            row["curves"] = [r["interaction_curve"] for r in runs]
+            per_seed[variant] = {s: r.get("pad_contact_frequency") for s, r in runs.items()}
+            vals = list(runs.values())
+            row = {key: metrics.mean_stderr([r[key] for r in vals if key in r])
+                   for key in SUMMARY_KEYS if any(key in r for r in vals)}
+            row["grasp_counts"] = np.sum([r["grasp_counts"] for r in vals], axis=0).tolist()
+            row["pad_contact_counts"] = np.sum([r["pad_contact_counts"] for r in vals], axis=0).tolist()
+            row["curves"] = [r["pad_contact_curve"] for r in vals]
+            row["seeds"] = sorted(runs)
             row["n_seeds"] = len(runs)
+            row["modalities"] = _modality_means([r.get("diagnostics", {}) for r in vals])
             rows[variant] = row
-        summary["scenes"][scene] = rows
+        summary["scenes"][scene] = {"variants": rows, "paired": _paired(per_seed)}
     root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
     (root / "summary.json").write_text(json.dumps(summary, indent=1))
     (root / "table.md").write_text(format_table(summary))
+    for scene, block in summary["scenes"].items():  # per scene too, so runs of one scene do not hide the other's
+        one = {"config": summary["config"], "scenes": {scene: block}}
+        (root / f"{scene}_summary.json").write_text(json.dumps(one, indent=1))
+        (root / f"{scene}_table.md").write_text(format_table(one))
     return summary
+
+
+def _modality_means(diagnostics: list[dict]) -> dict:
+    out: dict = {}
+    for d in diagnostics:
+        for mod, vals in d.get("modalities", {}).items():
+            for key, v in vals.items():
+                out.setdefault(mod, {}).setdefault(key, []).append(v)
+    return {mod: {k: metrics.mean_stderr(v) for k, v in vals.items()} for mod, vals in out.items()}
+
+
+def _paired(per_seed: dict[str, dict[int, float]]) -> dict:
+    """(0,1,0) minus each other variant, and their ratio, over the seeds both ran."""
+    ref = per_seed.get("0,1,0")
+    if not ref:
+        return {}
+    out = {}
+    for variant, vals in per_seed.items():
+        seeds = sorted(set(ref) & set(vals))
+        if variant == "0,1,0" or not seeds:
+            continue
+        diffs = [ref[s] - vals[s] for s in seeds]
+        mean_other = float(np.mean([vals[s] for s in seeds]))
+        out[variant] = {"seeds": seeds, "difference": metrics.mean_stderr(diffs),
+                        "ratio_of_means": float(np.mean([ref[s] for s in seeds]) / mean_other) if mean_other else None}
+    return out
 
 
 def _read_run(path: Path) -> dict:
@@ -231,15 +381,29 @@ def _read_run(path: Path) -> dict:
 
 
 def format_table(summary: dict) -> str:
-    """The summary as a Markdown table per scene (mean ± standard error over seeds)."""
+    """The summary as Markdown: per scene a table (mean ± s.e. over seeds) and the paired differences."""
     lines = []
-    for scene, rows in summary["scenes"].items():
-        lines += [f"### {scene}", "", "| variant (w_v,w_i,w_z) | seeds | interaction freq. | effective objects 2^H "
-                  "| grasps per object (sum over seeds) | offline return (final 10 evals) | DrQ online return |",
-                  "|---|---|---|---|---|---|---|"]
+    for scene, block in summary["scenes"].items():
+        rows = block["variants"]
+        lines += [f"### {scene}", "", "| variant (w_v,w_i,w_z) | seeds | pad contact (last 20%) | pad contact (all) "
+                  "| hand contact (last 20%) | strict grasp (last 20%) | 2^H grasps | 2^H pad contacts "
+                  "| offline return | relabelled reward sum | DrQ online return | tactile gain contact / free |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for variant, row in rows.items():
             cell = lambda k: "–" if k not in row else f"{row[k][0]:.3f} ± {row[k][1]:.3f}"  # noqa: E731
-            lines.append(f"| {variant} | {row['n_seeds']} | {cell('interaction_frequency')} | {cell('effective_objects')} "
-                         f"| {row['grasp_counts']} | {cell('final_return')} | {cell('online_return')} |")
+            tac = row["modalities"].get("tactile", {})
+            gains = (f"{tac['gain_contact'][0]:.2f} / {tac['gain_free'][0]:.2f}"
+                     if "gain_contact" in tac and "gain_free" in tac else "–")
+            lines.append(f"| {variant} | {row['n_seeds']} | {cell('pad_contact_frequency')} "
+                         f"| {cell('pad_contact_frequency_all')} | {cell('hand_contact_frequency')} "
+                         f"| {cell('grasp_frequency')} | {cell('effective_objects')} | {cell('effective_objects_contact')} "
+                         f"| {cell('final_return')} | {cell('relabelled_reward_sum')} | {cell('online_return')} | {gains} |")
+        if block["paired"]:
+            lines += ["", "Paired per-seed difference of (0,1,0)'s pad contact (last 20%) minus each variant's:", "",
+                      "| against | seeds | difference (mean ± s.e.) | ratio of means |", "|---|---|---|---|"]
+            for variant, p in block["paired"].items():
+                ratio = "–" if p["ratio_of_means"] is None else f"{p['ratio_of_means']:.1f}x"
+                lines.append(f"| {variant} | {p['seeds']} | {p['difference'][0]:+.3f} ± {p['difference'][1]:.3f} "
+                             f"| {ratio} |")
         lines.append("")
     return "\n".join(lines)

@@ -1,10 +1,12 @@
 """SAC and MaxInfoSAC learners over encoded observations.
 
 The critic trains the encoder; the actor reads detached features (DrQ-v2's
-split, which also lets the next-state features be computed once per update
-and reused as the dynamics model's targets). MaxInfoSAC adds an ensemble
-dynamics model whose weighted per-modality disagreement, scaled by an
-auto-tuned lambda, enters both the critic target and the actor objective.
+split). MaxInfoSAC adds a `Curiosity` component (ensemble dynamics over a
+frozen feature space, the standardized modality-weighted information gain,
+lambda). In the ``"maxinfo"`` mode (eq. 4) lambda times the gain enters both
+the critic target and the actor objective; in the ``"intrinsic"`` mode (the
+authors' reward-free explorer) the gain is the reward. One ``update`` serves
+every learner; what differs is whether it has a curiosity component.
 """
 
 from __future__ import annotations
@@ -19,10 +21,9 @@ import torch
 from torch import nn
 
 from tacex_dsrl import losses
-from tacex_dsrl.bonus import modality_disagreement, weighted_disagreement
 from tacex_dsrl.checkpoint import load_tensors, optimizer_from_flat, optimizer_to_flat, save_tensors
 from tacex_dsrl.config import LearnerConfig, from_dict, to_dict
-from tacex_dsrl.ensemble import EnsembleDynamics
+from tacex_dsrl.curiosity import Curiosity, summed_taxels  # noqa: F401  (summed_taxels is public here too)
 from tacex_dsrl.networks import Actor, DoubleCritic, Encoder, concat_features
 from tacex_dsrl.types import Batch, Observation, ObservationSpec
 from tacex_dsrl.weights import ModalityWeights
@@ -50,6 +51,7 @@ class SACLearner(nn.Module):
         super().__init__()
         self.spec, self.action_dim, self.cfg = spec, action_dim, cfg
         sac = cfg.sac
+        self.curiosity: Curiosity | None = None  # MaxInfoSAC's bonus component
         self.encoder = Encoder(spec, cfg.encoder)
         d = self.encoder.out_dim
         self.actor = Actor(d, action_dim, sac)
@@ -75,33 +77,44 @@ class SACLearner(nn.Module):
         s = concat_features(self.encoder(obs.to(self.device)))
         return self.actor(s, deterministic=deterministic)[0]
 
-    def next_bonus(self, s2: torch.Tensor, a2: torch.Tensor) -> torch.Tensor | None:
-        """The exploration bonus at (s', a') for the critic target; SAC has none."""
-        return None
+    def augment(self, batch: Batch) -> Batch:
+        """The batch the update trains on (DrQ shifts its images); unchanged here."""
+        return batch
 
-    def actor_bonus(self, s: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor | None, dict]:
-        """The exploration bonus at the actor's actions; SAC has none."""
-        return None, {}
-
-    def update(self, batch: Batch) -> dict[str, float]:
-        """One gradient step of critic (+encoder), actor and temperature.
+    def update(self, batch: Batch, bonus: bool = True) -> dict[str, float]:
+        """One gradient step of critic (+encoder), actor, temperature and, with curiosity, lambda and dynamics.
 
         Args:
             batch: Transitions on this learner's device.
+            bonus: Use the exploration bonus in this step (explore-then-exploit
+                turns it off after exploring); the dynamics model trains either way.
 
         Returns:
             Logging info with namespaced keys.
         """
+        batch = self.augment(batch)
+        cur = self.curiosity
         feats = self.encoder(batch.obs)
         s = concat_features(feats)
+        info: dict[str, float] = {}
         with torch.no_grad():
             next_feats = self.encoder(batch.next_obs)
             s2 = concat_features(next_feats)
             a2, logp2 = self.actor(s2)
             nq = torch.min(*self.target_critic(s2, a2))
-            target = losses.soft_td_target(nq, logp2, batch.rewards, batch.discounts, batch.dones, self.alpha,
-                                           self.next_bonus(s2, a2), self.cfg.sac.backup_entropy)
-        c_loss, info = losses.critic_loss(*self.critic(s, batch.actions), target)
+            rewards, next_bonus = batch.rewards, None
+            if cur is not None:
+                cf, cf2 = cur.features(batch.obs, feats), cur.features(batch.next_obs, next_feats)
+                z = cur.observe(cf, batch.actions)
+                info["bonus/gain_z_spread"] = z.std().item()
+                if bonus and cur.cfg.bonus == "intrinsic":
+                    rewards = rewards + z
+                    info["bonus/intrinsic_reward"] = z.mean().item()
+                elif bonus:
+                    next_bonus = cur.bonus(cf2, a2, cur.lam.detach())[0]
+            target = losses.soft_td_target(nq, logp2, rewards, batch.discounts, batch.dones, self.alpha,
+                                           next_bonus, self.cfg.sac.backup_entropy)
+        c_loss, c_info = losses.critic_loss(*self.critic(s, batch.actions), target)
         self.critic_opt.zero_grad(set_to_none=True)
         c_loss.backward()
         self.critic_opt.step()
@@ -109,8 +122,11 @@ class SACLearner(nn.Module):
         sd = s.detach()
         a, logp = self.actor(sd)
         q = torch.min(*self.critic(sd, a))
-        bonus, bonus_info = self.actor_bonus(sd, a)
-        a_loss, a_info = losses.actor_loss(q, logp, self.alpha, bonus)
+        gain = None
+        if cur is not None and bonus and cur.cfg.bonus == "maxinfo":
+            gain, parts = cur.bonus(cf, a)
+            info.update({f"bonus/{k}": v.detach().mean().item() for k, v in parts.items()})
+        a_loss, a_info = losses.actor_loss(q, logp, self.alpha, None if gain is None else cur.lam.detach() * gain)
         self.actor_opt.zero_grad(set_to_none=True)
         a_loss.backward(inputs=list(self.actor.parameters()))
         self.actor_opt.step()
@@ -119,21 +135,24 @@ class SACLearner(nn.Module):
         self.alpha_opt.zero_grad(set_to_none=True)
         t_loss.backward()
         self.alpha_opt.step()
+        info.update(c_info, **a_info, **t_info)
 
-        info.update(a_info, **t_info, **bonus_info)
-        info.update(self.extra_updates(batch, sd, next_feats))
+        if cur is not None:
+            if gain is not None:
+                with torch.no_grad():
+                    target_gain = cur.bonus(cf, self.target_actor(sd)[0])[0]
+                info.update(cur.lambda_step(gain.detach(), target_gain))
+            info.update(cur.dynamics_step(cf, batch.actions, cur.targets(cf2, batch.next_obs), batch.rewards))
+            soft_update(self.target_actor, self.actor, self.cfg.sac.tau)
         soft_update(self.target_critic, self.critic, self.cfg.sac.tau)
         self.num_updates += 1
         return info
 
-    def extra_updates(self, batch: Batch, s: torch.Tensor, next_feats: dict[str, torch.Tensor]) -> dict[str, float]:
-        """Hook for subclasses (lambda and dynamics steps); SAC has none."""
-        return {}
-
     # -- checkpoints -----------------------------------------------------------------------------
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         """Name -> optimizer, for checkpoints."""
-        return {"actor_opt": self.actor_opt, "critic_opt": self.critic_opt, "alpha_opt": self.alpha_opt}
+        opts = {"actor_opt": self.actor_opt, "critic_opt": self.critic_opt, "alpha_opt": self.alpha_opt}
+        return {**opts, **(self.curiosity.optimizers() if self.curiosity is not None else {})}
 
     def describe(self) -> dict:
         """JSON description: which learner, spec, action size, config."""
@@ -169,17 +188,18 @@ class SACLearner(nn.Module):
 
 
 class MaxInfoSACLearner(SACLearner):
-    """MaxInfoSAC with the TacEx modality-weighted bonus of eq. (4).
+    """MaxInfoSAC with the TacEx modality-weighted information gain (eq. 4, or as the intrinsic reward).
 
     Args:
         spec: Observation modalities and shapes.
         action_dim: Size of the action.
         weights: Modality weights omega (each weighted modality must be in ``spec``).
-        cfg: Learner configuration.
+        cfg: Learner configuration (``cfg.dynamics.bonus`` picks eq. 4 or the intrinsic reward).
         device: Torch device.
     """
 
     kind = "maxinfosac"
+    tactile_target = "features"
 
     def __init__(self, spec: ObservationSpec, action_dim: int, weights: ModalityWeights, cfg: LearnerConfig = LearnerConfig(), device: str | torch.device = "cpu") -> None:
         super().__init__(spec, action_dim, cfg, device)
@@ -189,90 +209,38 @@ class MaxInfoSACLearner(SACLearner):
         if missing:
             raise ValueError(f"--weights {weights} weight the {', '.join(missing)} modality, which this learner "
                              f"does not observe; observed modalities: {sorted(dims)}")
-        dyn = cfg.dynamics
-        self.dynamics = EnsembleDynamics(self.encoder.out_dim, action_dim, self.target_dims(), dyn).to(device)
-        self.bonus_enabled = True  # explore-then-exploit switches the bonus off
+        self.curiosity = Curiosity(spec, dims, action_dim, weights, cfg.dynamics, self.tactile_target,
+                                   cfg.encoder.frozen_dim, cfg.encoder.frozen).to(device)
         self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
-        self.log_lambda = nn.Parameter(torch.tensor(math.log(dyn.init_lambda), device=device))
-        self.lambda_opt = torch.optim.Adam([self.log_lambda], lr=dyn.lambda_lr)
-        self.dynamics_opt = torch.optim.AdamW(self.dynamics.parameters(), lr=dyn.lr, weight_decay=dyn.weight_decay)
-        self._last_info_gain: tuple[torch.Tensor, torch.Tensor] | None = None
-        self.register_buffer("bonus_scale", torch.ones((), device=device))
-        self.register_buffer("bonus_scale_count", torch.zeros((), dtype=torch.long, device=device))
+
+    @property
+    def dynamics(self):
+        """The ensemble dynamics model."""
+        return self.curiosity.dynamics
 
     @property
     def lam(self) -> torch.Tensor:
         """The information-gain temperature lambda."""
-        return self.log_lambda.exp()
-
-    def disagreement(self, s: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Weighted disagreement (B,) and each modality's ||sigma^k|| at (s, a).
-
-        The weighted sum is divided by its running batch mean (``bonus_scale``),
-        as MaxInfoRL normalizes its information gain: disagreement shrinks by
-        orders of magnitude as the model learns, and the division keeps the
-        bonus commensurate with rewards and entropy, so novel (s, a) stand
-        out as values above 1. The constant factor per step leaves eq. (4)'s
-        ranking of actions unchanged.
-        """
-        sigmas = modality_disagreement(self.dynamics(s, a))
-        return weighted_disagreement(sigmas, self.weights) / self.bonus_scale.clamp_min(1e-8), sigmas
-
-    def target_dims(self) -> dict[str, int]:
-        """Modality -> size of the dynamics model's next-state prediction target."""
-        return dict(self.encoder.dims)
-
-    def prediction_targets(self, batch: Batch, next_feats: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Modality -> next-state target (B, dim): the encoded next observation."""
-        return next_feats
-
-    def next_bonus(self, s2: torch.Tensor, a2: torch.Tensor) -> torch.Tensor | None:
-        if not self.bonus_enabled:
-            return None
-        return self.lam.detach() * self.disagreement(s2, a2)[0]
-
-    def actor_bonus(self, s: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor | None, dict]:
-        if not self.bonus_enabled:
-            self._last_info_gain = None
-            return None, {}
-        gain, sigmas = self.disagreement(s, a)
-        self._update_bonus_scale(weighted_disagreement(sigmas, self.weights).detach().mean())
-        with torch.no_grad():
-            ta, _ = self.target_actor(s)
-            target_gain = self.disagreement(s, ta)[0]
-        self._last_info_gain = (gain.detach().mean(), target_gain.mean())
-        info = {f"bonus/{k}": v.detach().mean().item() for k, v in sigmas.items()}
-        info["bonus/info_gain"] = self._last_info_gain[0].item()
-        return self.lam.detach() * gain, info
+        return self.curiosity.lam
 
     @torch.no_grad()
-    def _update_bonus_scale(self, batch_mean: torch.Tensor) -> None:
-        m = self.cfg.dynamics.normalizer_momentum if self.bonus_scale_count > 0 else 1.0
-        self.bonus_scale.lerp_(batch_mean, m)
-        self.bonus_scale_count += 1
+    def information_gain(self, obs: Observation, actions: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Per transition: the bonus (z-scored weighted gain, no lambda), each modality's I^k and ||sigma^k||.
 
-    def extra_updates(self, batch: Batch, s: torch.Tensor, next_feats: dict[str, torch.Tensor]) -> dict[str, float]:
-        info: dict[str, float] = {}
-        if self._last_info_gain is not None:
-            gain, target_gain = self._last_info_gain
-            l_loss, info = losses.info_gain_temperature_loss(self.log_lambda, gain, target_gain)
-            self.lambda_opt.zero_grad(set_to_none=True)
-            l_loss.backward()
-            self.lambda_opt.step()
+        Reads the statistics as they stand and changes nothing (diagnostics, tests).
 
-        targets = self.dynamics.targets(self.prediction_targets(batch, next_feats), batch.rewards)
-        self.dynamics.normalizer.update(targets)
-        preds = torch.cat(list(self.dynamics(s, batch.actions).values()), dim=-1)
-        d_loss, d_info = losses.dynamics_loss(preds, self.dynamics.normalizer.normalize(targets))
-        self.dynamics_opt.zero_grad(set_to_none=True)
-        d_loss.backward()
-        self.dynamics_opt.step()
-        soft_update(self.target_actor, self.actor, self.cfg.sac.tau)
-        info.update(d_info)
-        return info
+        Args:
+            obs: Observations s on this learner's device.
+            actions: Actions a (B, action_dim).
+        """
+        from tacex_dsrl.bonus import modality_disagreement
 
-    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        return {**super().optimizers(), "lambda_opt": self.lambda_opt, "dynamics_opt": self.dynamics_opt}
+        cur = self.curiosity
+        feats = cur.features(obs, self.encoder(obs))
+        z, parts = cur.bonus(feats, actions)
+        preds = cur.dynamics(cur._inputs(feats), actions)
+        sigmas = modality_disagreement({k: v for k, v in preds.items() if k != "reward"})
+        return {"bonus": z, **{f"gain/{k}": v for k, v in parts.items()}, **{f"sigma/{k}": v for k, v in sigmas.items()}}
 
     def describe(self) -> dict:
         return {**super().describe(), "weights": str(self.weights)}
@@ -281,27 +249,14 @@ class MaxInfoSACLearner(SACLearner):
 class SummedTaxelMaxInfoSACLearner(MaxInfoSACLearner):
     """MaxInfoSAC whose tactile prediction target is the summed taxel signal.
 
-    The ensemble predicts symlog(sum of the next map's normal forces), one
+    The ensemble predicts log(1 + sum of the next map's normal forces), one
     number instead of the spatial tactile features, so its disagreement
     carries no contact-location information: the paper's summed-taxel
     disagreement control.
     """
 
     kind = "summed_taxel_maxinfosac"
-
-    def target_dims(self) -> dict[str, int]:
-        if self.spec.tactile_shape is None:
-            raise ValueError("the summed-taxel disagreement needs tactile observations; add a tactile map to the spec")
-        return {**self.encoder.dims, "tactile": 1}
-
-    def prediction_targets(self, batch: Batch, next_feats: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        return {**next_feats, "tactile": summed_taxels(batch.next_obs.tactile)[:, None]}
-
-
-def summed_taxels(tactile: torch.Tensor) -> torch.Tensor:
-    """symlog of the summed normal force of a (B, H, W, 3) map (channel 0 is normal), shape (B,)."""
-    total = tactile[..., 0].clamp_min(0).flatten(1).sum(-1)
-    return torch.log1p(total)
+    tactile_target = "summed"
 
 
 LEARNERS = {cls.kind: cls for cls in (SACLearner, MaxInfoSACLearner, SummedTaxelMaxInfoSACLearner)}

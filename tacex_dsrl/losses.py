@@ -103,12 +103,20 @@ def info_gain_temperature_loss(
     return loss, {"losses/lambda": loss.item(), "bonus/lambda": lam.item()}
 
 
-def dynamics_loss(preds: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, Info]:
-    """Mean squared error of every member against the normalized targets.
+def dynamics_loss(preds: dict[str, torch.Tensor], targets: dict[str, torch.Tensor]) -> tuple[torch.Tensor, Info]:
+    """Squared error of every member against the standardized targets, weighted per modality.
+
+    Each modality's block contributes the mean over its own dimensions, so a
+    64-dimensional feature block and a one-dimensional reward carry the same
+    weight and no modality swamps the gradients of the shared trunk.
 
     Args:
-        preds: Normalized member predictions, (E, B, D).
-        targets: Normalized targets, (B, D), shared by all members.
+        preds: Modality name -> standardized member predictions (E, B, d).
+        targets: Modality name -> standardized targets (B, d), shared by all members.
     """
-    loss = ((preds - targets.unsqueeze(0)) ** 2).mean(dim=(1, 2)).sum()
-    return loss, {"losses/dynamics": loss.item() / preds.shape[0]}
+    per_block = {k: ((p - targets[k].unsqueeze(0)) ** 2).mean(dim=(1, 2)) for k, p in preds.items()}  # (E,) each
+    loss = torch.stack(list(per_block.values())).sum(0).sum()
+    members = next(iter(preds.values())).shape[0]
+    info = {"losses/dynamics": loss.item() / members}
+    info.update({f"dynamics/{k}": v.mean().item() for k, v in per_block.items()})
+    return loss, info

@@ -3,7 +3,13 @@
 Inputs are per-step boolean arrays (steps, n_objects), ``touched`` and
 ``grasped`` as the exploration envs report them.
 
-* interaction frequency: fraction of steps in which the hand touches any object;
+* interaction frequency: fraction of steps in which a flag is on for any
+  object; with ``pad_contact`` flags (the tactile pads sense an object) this
+  is the pad-contact frequency, the section 4.1 interaction metric here;
+* tail frequency: the same over the last fraction of the run (where a
+  learning explorer has learned);
+* onset counts: per object, the number of times a flag turns on (grasps, or
+  pad contacts, begun);
 * grasp counts: per object, the number of grasps begun, i.e. steps where
   ``grasped`` turns on (a grasp held for 30 steps is one grasp, not 30);
 * effective number of objects grasped: 2^H with H = -sum_i p_i log2 p_i over
@@ -41,6 +47,20 @@ def interaction_curve(touched: np.ndarray, window: int) -> tuple[np.ndarray, np.
     n = len(any_touch) // window
     freq = any_touch[: n * window].reshape(n, window).mean(axis=1)
     return (np.arange(1, n + 1) * window), freq
+
+
+def tail_frequency(flags: np.ndarray, fraction: float = 0.2) -> float:
+    """Frequency of steps with any flag on over the last ``fraction`` of the steps.
+
+    Args:
+        flags: bool (steps, n_objects).
+        fraction: Share of the run at its end, in (0, 1].
+    """
+    flags = np.asarray(flags, bool)
+    if not 0 < fraction <= 1:
+        raise ValueError(f"fraction must be in (0, 1], got {fraction}")
+    n = max(1, int(round(len(flags) * fraction)))
+    return interaction_frequency(flags[-n:]) if len(flags) else 0.0
 
 
 def grasp_counts(grasped: np.ndarray, episode_starts: np.ndarray | None = None) -> np.ndarray:

@@ -51,8 +51,18 @@ def resize_uint8(image: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
 
 
 def symlog(x: torch.Tensor) -> torch.Tensor:
-    """sign(x) log(1 + |x|): squashes force magnitudes spanning decades."""
-    return torch.sign(x) * torch.log1p(x.abs())
+    """sign(x) log(1 + |x|): squashes force magnitudes spanning decades.
+
+    Force maps are mostly zeros (symlog(0) = 0), so large inputs take the
+    log only at their nonzero entries: a 128 x 6144 batch of maps was 30% of
+    an exploration update's time when the log ran on every entry.
+    """
+    if x.numel() < 4096 or x.requires_grad:
+        return torch.sign(x) * torch.log1p(x.abs())
+    flat = x.reshape(-1)
+    idx = flat.nonzero().squeeze(1)
+    nz = flat.index_select(0, idx)
+    return torch.zeros_like(flat).index_copy_(0, idx, torch.log1p(nz.abs()).copysign_(nz)).view_as(x)
 
 
 class VisualEncoder(nn.Module):
@@ -103,6 +113,53 @@ class TactileEncoder(nn.Module):
         return self.net(symlog(tactile.float()).flatten(1))
 
 
+class FrozenFeatures(nn.Module):
+    """A randomly initialised encoder that never trains: the ensemble's stationary feature space.
+
+    latent: the state itself; tactile: symlog map -> Linear -> tanh; visual:
+    images of 64 px and more keep every second pixel first (for CPU time:
+    pooling the batch cost more than the convs), then two 3x3 stride-2
+    convs (16 channels, ReLU) -> Linear -> tanh.
+
+    Args:
+        spec: Observation modalities and shapes.
+        dim: Size of the tactile and of the visual feature.
+    """
+
+    def __init__(self, spec: ObservationSpec, dim: int) -> None:
+        super().__init__()
+        self.spec = spec
+        self.dims: dict[str, int] = {}
+        self.tactile = self.visual = None
+        if spec.state_dim:
+            self.dims["latent"] = spec.state_dim
+        if spec.tactile_shape is not None:
+            self.tactile = nn.Sequential(nn.Linear(math.prod(spec.tactile_shape), dim), nn.Tanh())
+            self.dims["tactile"] = dim
+        if spec.image_shape is not None:
+            self.stride = 2 if min(spec.image_shape[:2]) >= 64 else 1
+            h, w = (-(-n // self.stride) for n in spec.image_shape[:2])
+            side = lambda n: ((n - 3) // 2 + 1 - 3) // 2 + 1  # noqa: E731
+            self.visual = nn.Sequential(
+                nn.Conv2d(3, 16, 3, stride=2), nn.ReLU(), nn.Conv2d(16, 16, 3, stride=2), nn.ReLU(),
+                nn.Flatten(), nn.Linear(16 * side(h) * side(w), dim), nn.Tanh())
+            self.dims["visual"] = dim
+        self.requires_grad_(False)
+
+    @torch.no_grad()
+    def forward(self, obs: Observation) -> Features:
+        """Modality name -> feature (B, dim), in the order latent, tactile, visual."""
+        feats = {}
+        if self.spec.state_dim:
+            feats["latent"] = obs.state.float()
+        if self.tactile is not None:
+            feats["tactile"] = self.tactile(symlog(obs.tactile.float()).flatten(1))
+        if self.visual is not None:
+            image = obs.image[:, :: self.stride, :: self.stride]
+            feats["visual"] = self.visual(image.permute(0, 3, 1, 2).float().div(255.0).sub(0.5))
+        return feats
+
+
 class Encoder(nn.Module):
     """Encodes an Observation into the per-modality features of s = [z, iota, v].
 
@@ -116,6 +173,11 @@ class Encoder(nn.Module):
         self.spec = spec
         self.visual = None
         self.tactile = None
+        self.frozen = FrozenFeatures(spec, cfg.frozen_dim) if cfg.frozen else None
+        if self.frozen is not None:
+            self.dims = dict(self.frozen.dims)
+            self.out_dim = sum(self.dims.values())
+            return
         if spec.image_shape is not None:
             self.visual = VisualEncoder(spec.image_shape[0], cfg.cnn_channels, cfg.visual_latent_dim)
         if spec.tactile_shape is not None:
@@ -131,6 +193,8 @@ class Encoder(nn.Module):
 
     def forward(self, obs: Observation) -> dict[str, torch.Tensor]:
         """Returns modality name -> feature, in the order latent, tactile, visual."""
+        if self.frozen is not None:
+            return self.frozen(obs)
         feats = {}
         if self.spec.state_dim:
             feats["latent"] = obs.state.float()

@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from tacex_dsrl.bonus import member_std, modality_disagreement, tacex_bonus, weighted_disagreement
+from tacex_dsrl.bonus import member_std, modality_disagreement, modality_information_gain, tacex_bonus, weighted_disagreement
 from tacex_dsrl.learner import MaxInfoSACLearner
 from tacex_dsrl.types import ObservationSpec
 from tacex_dsrl.weights import ModalityWeights, parse_weights
@@ -43,27 +43,40 @@ def test_member_std_is_population_std():
     ],
 )
 def test_bonus_on_hand_set_ensemble_outputs(preds, weights, lam, expected):
-    sigmas = modality_disagreement(preds)
-    bonus = tacex_bonus(sigmas, ModalityWeights(*weights), lam)
+    # eq. (4) exactly: the norm aggregation, no standardization
+    bonus, parts = tacex_bonus(preds, ModalityWeights(*weights), lam, aggregation="norm")
     assert bonus.tolist() == pytest.approx(expected)
+    assert parts["tactile"].tolist() == pytest.approx([3.0, 10.0])
+
+
+def test_log_ratio_gain_is_the_mean_over_dimensions_of_log1p_of_the_squared_std_ratio(preds):
+    gains = modality_information_gain(preds, "log_ratio", aleatoric_std=0.5)
+    expected = [(math.log1p(4.0) + math.log1p(16.0) + math.log1p(16.0)) / 3,
+                (math.log1p(0.0) + math.log1p(144.0) + math.log1p(256.0)) / 3]
+    assert gains["tactile"].tolist() == pytest.approx(expected)
+    bonus, parts = tacex_bonus(preds, ModalityWeights(0, 2, 0), lam=3.0, aleatoric_std=0.5, gain_mean=1.0, gain_std=4.0)
+    assert bonus.tolist() == pytest.approx([3.0 * (2 * e - 1.0) / 4.0 for e in expected])
+    assert parts["gain"].tolist() == pytest.approx([2 * e for e in expected])
+    with pytest.raises(ValueError, match="aggregation"):
+        modality_information_gain(preds, "max")
 
 
 def test_reward_disagreement_never_enters_the_bonus(preds):
-    sigmas = modality_disagreement(preds)
-    assert sigmas["reward"].tolist() == pytest.approx([100.0, 100.0])
-    assert tacex_bonus(sigmas, ModalityWeights(1, 1, 1), 1.0).tolist() == pytest.approx([8.5, 12.0])
+    assert modality_disagreement(preds)["reward"].tolist() == pytest.approx([100.0, 100.0])
+    bonus, parts = tacex_bonus(preds, ModalityWeights(1, 1, 1), 1.0, aggregation="norm")
+    assert bonus.tolist() == pytest.approx([8.5, 12.0]) and "reward" not in parts
 
 
-def test_zero_tactile_weight_removes_any_effect_of_tactile_disagreement(preds):
+@pytest.mark.parametrize("aggregation", ["norm", "log_ratio"])
+def test_zero_tactile_weight_removes_any_effect_of_tactile_disagreement(preds, aggregation):
     w = ModalityWeights(visual=1.0, tactile=0.0, latent=1.0)
-    before = tacex_bonus(modality_disagreement(preds), w, 1.0)
+    before = tacex_bonus(preds, w, 1.0, aggregation)[0]
     wild = dict(preds, tactile=torch.randn(2, 2, 3) * 1e6)
-    after = tacex_bonus(modality_disagreement(wild), w, 1.0)
+    after = tacex_bonus(wild, w, 1.0, aggregation)[0]
     assert torch.equal(before, after)
     # ...while a positive tactile weight does see the change
     w2 = ModalityWeights(1.0, 1.0, 1.0)
-    assert not torch.allclose(tacex_bonus(modality_disagreement(preds), w2, 1.0),
-                              tacex_bonus(modality_disagreement(wild), w2, 1.0))
+    assert not torch.allclose(tacex_bonus(preds, w2, 1.0, aggregation)[0], tacex_bonus(wild, w2, 1.0, aggregation)[0])
 
 
 def test_weighting_a_missing_modality_is_an_error(preds):

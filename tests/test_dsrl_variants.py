@@ -66,7 +66,8 @@ def test_summed_taxel_reward_by_hand():
 def test_summed_taxel_disagreement_predicts_one_number_for_touch():
     spec = ObservationSpec((16, 16, 3), (4, 8, 3), 8)
     learner = SummedTaxelDisagreement().make_learner(spec, 3, SMALL, "cpu")
-    assert learner.dynamics.modality_dims == {"latent": 8, "tactile": 1, "visual": 4, "reward": 1}
+    # frozen targets by default: the visual target is the frozen encoder's feature
+    assert learner.dynamics.modality_dims == {"latent": 8, "tactile": 1, "visual": SMALL.encoder.frozen_dim, "reward": 1}
     maps = torch.zeros(2, 4, 8, 3)
     maps[1, :, :, 0] = 1.0
     assert summed_taxels(maps).tolist() == pytest.approx([0.0, math.log1p(32.0)])
@@ -82,13 +83,13 @@ def test_explore_then_exploit_switches_from_bonus_only_to_task_only():
         buf.add(obs, np.zeros(3), 1.0, 0.98, False, obs)
     batch = buf.sample(4)
     early = variant.prepare_batch(batch, learner, env_step=99)
-    assert torch.all(early.rewards == 0) and learner.bonus_enabled
-    info = learner.update(early)
-    assert "bonus/info_gain" in info
+    assert torch.all(early.rewards == 0) and variant.bonus_active(99)
+    info = learner.update(early, bonus=variant.bonus_active(99))
+    assert "bonus/gain" in info and "bonus/lambda" in info
     late = variant.prepare_batch(batch, learner, env_step=100)
-    assert torch.all(late.rewards == 1) and not learner.bonus_enabled
-    info = learner.update(late)
-    assert "bonus/info_gain" not in info and "losses/dynamics" in info
+    assert torch.all(late.rewards == 1) and not variant.bonus_active(100)
+    info = learner.update(late, bonus=variant.bonus_active(100))
+    assert "bonus/gain" not in info and "losses/dynamics" in info
     # other variants leave batches alone
     assert DSRLSAC().prepare_batch(batch, learner, 0) is batch
 

@@ -1,5 +1,7 @@
 """The ensemble dynamics model: one batched call, independent members, honest disagreement."""
 
+import numpy as np
+import pytest
 import torch
 
 from tacex_dsrl.bonus import modality_disagreement
@@ -50,7 +52,7 @@ def test_disagreement_is_lower_where_the_model_was_trained_than_far_from_it():
         nxt, r = truth(s, a)
         targets = dyn.targets({"latent": nxt}, r)
         dyn.normalizer.update(targets)
-        loss, _ = dynamics_loss(torch.cat(list(dyn(s, a).values()), -1), dyn.normalizer.normalize(targets))
+        loss, _ = dynamics_loss(dyn(s, a), dyn.split(dyn.normalizer.normalize(targets)))
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -76,3 +78,34 @@ def test_batched_linear_gradients_match_autograd():
     ref_grads = torch.autograd.grad(ref, (x, layer.weight, layer.bias), g)
     for a, b in zip(grads, ref_grads):
         assert torch.allclose(a, b)
+
+
+def test_running_stats_are_cumulative_and_match_numpy_over_all_batches():
+    from tacex_dsrl.ensemble import RunningStats
+
+    rng = np.random.default_rng(0)
+    stats = RunningStats(3, floor=1e-2)
+    batches = [rng.normal(loc=[0, 5, -2], scale=[1, 3, 0.5], size=(n, 3)) for n in (1, 7, 64, 3)]
+    for b in batches:
+        stats.update(torch.as_tensor(b))
+    data = np.concatenate(batches)
+    np.testing.assert_allclose(stats.mean.numpy(), data.mean(0), rtol=1e-10)
+    np.testing.assert_allclose(stats.std.numpy(), data.std(0), rtol=1e-6)
+
+
+def test_a_constant_target_dimension_stays_bounded_after_standardization():
+    # The regression of the EMA-of-batch-variance normalizer: a force-map feature that is
+    # constant for a long stretch (no contact) must not be divided by a vanishing variance.
+    from tacex_dsrl.ensemble import RunningStats
+
+    stats = RunningStats(2, floor=1e-2)
+    torch.manual_seed(0)
+    for _ in range(500):
+        batch = torch.stack([torch.full((64,), 0.3), torch.randn(64)], dim=1)
+        stats.update(batch)
+    drifted = torch.tensor([[0.3 + 1e-4, 0.0]])  # encoder drift of 1e-4 on the constant dimension
+    z = stats.normalize(drifted)
+    assert abs(z[0, 0].item()) <= 1e-4 / 1e-2 + 1e-6  # bounded by drift / floor, never drift / 1e-3 or worse
+    assert stats.std[0].item() == pytest.approx(1e-2)  # the floor holds the constant dimension
+    # a real change on that dimension then stands out, but by a bounded amount
+    assert 10 < stats.normalize(torch.tensor([[1.3, 0.0]]))[0, 0].item() <= 1.0 / 1e-2 + 1e-6

@@ -30,5 +30,5 @@ def test_explore_refuses_to_overwrite_an_existing_run(capsys, tmp_path):
     out.mkdir(parents=True)
     (out / "explore.json").write_text("{}")
     assert main(["explore", "--out", str(tmp_path), "--variants", "0,1,0", "--seeds", "0"]) == 2
-    assert "pass --resume to skip it or --overwrite" in capsys.readouterr().err
+    assert "pass --resume to continue it or --overwrite" in capsys.readouterr().err
     assert (out / "explore.json").read_text() == "{}", "nothing saved was lost"

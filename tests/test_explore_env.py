@@ -8,20 +8,19 @@ pytest.importorskip("robosuite")
 
 import tasks  # noqa: E402
 from tasks.explore.reward import PickPlaceReward, tolerance  # noqa: E402
+from tasks.explore.scripted import ScriptedGrasp  # noqa: E402
 
 
 def _scripted_grasp(env, index: int, seed: int = 1) -> list[dict]:
     """Above object ``index``, down, close, lift 10 cm; returns every step's info."""
     obs, info = env.reset(seed=seed)
-    p = info["object_pos"][index].astype(np.float64)
+    grasp = ScriptedGrasp(env, index)
+    grasp.reset()
     infos = []
-    for target, grip, steps in (((p[0], p[1], 0.10), -1, 15), (tuple(p), -1, 12), (tuple(p), 1, 10),
-                                ((p[0], p[1], p[2] + 0.10), 1, 15)):
-        for _ in range(steps):
-            move = np.clip((np.asarray(target) - obs["state"][:3]) / 0.02, -1, 1)
-            obs, reward, terminated, truncated, info = env.step(np.array([*move, grip], np.float32))
-            assert info["task_reward"] == reward and not terminated
-            infos.append(info)
+    for _ in range(ScriptedGrasp.LENGTH):
+        obs, reward, terminated, truncated, info = env.step(grasp(obs))
+        assert info["task_reward"] == reward and not terminated
+        infos.append(info)
     return infos
 
 
@@ -42,6 +41,10 @@ def test_single_scene_scripted_grasp_touches_then_grasps_the_cube():
     first_touch, first_grasp = touched.argmax(), grasped.argmax()
     assert touched[-1] and grasped[-1]
     assert first_touch < first_grasp, "closing on the cube touches it before the lift makes it a grasp"
+    pad = np.array([i["pad_contact"][0] for i in infos])
+    assert not pad[:27].any(), "open fingers around the cube: the pads sense nothing"
+    assert pad[-20:].all(), "closed on the cube and lifting it: both pads sense it"
+    assert not (pad & ~touched).any()
     assert infos[-1]["object_pos"][0, 2] > 0.1
     assert infos[-1]["task_reward"] == pytest.approx(1.0)
     assert infos[0]["task_reward"] == 0.0

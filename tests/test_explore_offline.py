@@ -42,17 +42,13 @@ class PointEnv(gym.Env):
         self.t += 1
         self.p = np.clip(self.p + 0.3 * np.asarray(action[:2]), -1, 1)
         pos = np.array([[self.p[0], self.p[1], 0.0], [0.0, 0.0, 0.0]], np.float32)
-        info = {"touched": np.array([self.p[0] > 0.5, self.p[0] < -0.5]), "grasped": np.array([self.p[1] > 0.8, False]),
+        touched = np.array([self.p[0] > 0.5, self.p[0] < -0.5])
+        info = {"touched": touched, "pad_contact": touched & (self.p[1] > 0), "grasped": np.array([self.p[1] > 0.8, False]),
                 "object_pos": pos, "task_reward": float(self.p[0] > 0.5)}
         return self._obs(), info["task_reward"], False, self.t >= self.horizon, info
 
     def close(self):
         pass
-
-
-class RaisingEnv(PointEnv):
-    def step(self, action):
-        raise AssertionError("offline training stepped an env")
 
 
 def _explored_buffer(steps=60, reward="none"):
@@ -71,6 +67,8 @@ def test_reward_free_exploration_stores_zero_rewards_and_the_extras():
     np.testing.assert_array_equal(buf.fields["rewards"][:60], 0.0)
     assert log.task_rewards.sum() > 0, "the env did report task reward; the loop must not store it"
     np.testing.assert_array_equal(buf.extra("touched").astype(bool), log.touched)
+    np.testing.assert_array_equal(buf.extra("pad_contact").astype(bool), log.pad_contact)
+    assert log.pad_contact.any() and not (log.pad_contact & ~log.touched).any()
     assert buf.extra("next_object_pos").shape == (60, 2, 3)
     assert log.episode_starts[[0, 10, 20]].all() and log.episode_starts.sum() == 6
     task_buf, task_log, _ = _explored_buffer(reward="task")
@@ -96,7 +94,7 @@ def test_relabel_changes_only_rewards():
     expected = (buf.extra("next_object_pos")[:, 0, 0] > 0.5).astype(np.float32)
     assert expected.sum() > 0
     np.testing.assert_array_equal(out.fields["rewards"][:60], expected)
-    np.testing.assert_array_equal(buf.fields["rewards"][:60], 0.0), "the source buffer is left as it was"
+    np.testing.assert_array_equal(buf.fields["rewards"][:60], 0.0, err_msg="the source buffer is left as it was")
     for key in buf.fields:
         if key != "rewards":
             np.testing.assert_array_equal(out.fields[key], buf.fields[key], err_msg=key)
@@ -104,7 +102,7 @@ def test_relabel_changes_only_rewards():
         relabel(buf, lambda pos: np.zeros(3))
 
 
-def test_offline_training_reads_the_frozen_buffer_and_never_steps_the_env():
+def test_offline_training_reads_the_frozen_buffer_and_only_its_evaluation_steps_an_env():
     buf, _, _ = _explored_buffer()
     relabelled = relabel(buf, lambda pos: (pos[:, 0, 0] > 0.5).astype(np.float32))
     snapshot = {k: v.copy() for k, v in relabelled.fields.items()}
@@ -113,12 +111,13 @@ def test_offline_training_reads_the_frozen_buffer_and_never_steps_the_env():
         frozen.add()
     with pytest.raises(ValueError):
         relabelled.fields["rewards"][0] = 1.0
-    collecting_env, calls = RaisingEnv(), []
+    eval_env = PointEnv()
     learner = SACLearner(frozen.spec, 4, TINY)
-    log = train_offline(learner, frozen, updates=25, batch_size=8, evaluate=lambda lrn: calls.append(1) or 0.5,
-                        eval_every=10)
-    assert collecting_env.steps == 0 and learner.num_updates == 25
-    assert log.eval_updates == [10, 20, 25] and len(calls) == 3 and log.final_return == 0.5
+    log = train_offline(learner, frozen, updates=25, batch_size=8, eval_every=10,
+                        evaluate=lambda lrn: ex.evaluate_policy(eval_env, lrn, episodes=1))
+    assert learner.num_updates == 25 and log.eval_updates == [10, 20, 25]
+    assert eval_env.steps == 3 * eval_env.horizon, "the evaluation episodes are the only env steps"
+    assert log.final_return == pytest.approx(np.mean(log.eval_returns))
     for k, v in snapshot.items():
         np.testing.assert_array_equal(relabelled.fields[k], v, err_msg=k)
 
@@ -127,19 +126,22 @@ def test_short_exploration_run_writes_buffer_metrics_and_plot(tmp_path):
     cfg = ex.ExperimentConfig(scenes=("point",), variants=("0,1,0",), seeds=(0,), steps=40, curve_window=10,
                               offline_updates=6, eval_every=2, learner=TINY)
     out = ex.run_dir(tmp_path, "point", "0,1,0", 0)
-    result = ex.explore_one(lambda scene, seed: PointEnv(), "point", "0,1,0", 0, cfg, out)
-    assert (out / "buffer.safetensors").exists()
+    result = ex.explore_one(lambda scene, seed, images: PointEnv(), "point", "0,1,0", 0, cfg, out)
+    assert (out / "buffer.safetensors").exists() and not (out / "checkpoint").exists()
     saved = json.loads((out / "explore.json").read_text())
-    assert saved["interaction_frequency"] == result["interaction_frequency"] and len(saved["interaction_curve"]) == 4
+    assert saved["pad_contact_frequency"] == result["pad_contact_frequency"] and len(saved["pad_contact_curve"]) == 4
+    assert saved["pad_contact_frequency_all"] == pytest.approx(np.mean(np.any(
+        ReplayBuffer.load(out / "buffer.safetensors").extra("pad_contact") > 0.5, axis=1)))
+    assert set(saved["diagnostics"]) >= {"n_contact", "n_free"}
     assert len(ReplayBuffer.load(out / "buffer.safetensors")) == 40
-    offline = ex.offline_one(lambda scene, seed: PointEnv(), lambda scene: lambda pos: pos[:, 0, 0] * 0 + 1.0,
+    offline = ex.offline_one(lambda scene, seed, images: PointEnv(), lambda scene: lambda pos: pos[:, 0, 0] * 0 + 1.0,
                              "point", 0, cfg, out)
     assert offline["relabelled_reward_sum"] == 40.0 and len(offline["eval_returns"]) == 3
     from tacex_dsrl.plots import plot_all
 
     summary = ex.summarize(tmp_path, cfg)
     paths = plot_all(summary, tmp_path, cfg.curve_window)
-    assert {p.name for p in paths} == {"point_interaction.png", "point_offline_return.png", "point_effective_objects.png"}
+    assert {p.name for p in paths} >= {"point_pad_contact.png", "point_offline_return.png", "point_effective_objects.png"}
     assert all(p.stat().st_size > 1000 for p in paths)
     assert "0,1,0" in (tmp_path / "table.md").read_text()
 

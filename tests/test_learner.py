@@ -80,14 +80,16 @@ def test_loading_a_checkpoint_from_another_config_is_refused(tmp_path):
 def test_updates_learn_the_critic_and_keep_actions_in_bounds():
     learner, buf = make("maxinfo"), make_buffer()
     batch = buf.sample(32)
-    first = learner.update(batch)
-    for _ in range(60):
-        last = learner.update(batch)
-    assert last["losses/critic"] < first["losses/critic"]
+    # the bonus in the target moves while the ensemble learns, so compare averages, not single steps
+    infos = [learner.update(batch) for _ in range(200)]
+    critic = [i["losses/critic"] for i in infos]
+    assert np.mean(critic[-10:]) < 0.8 * np.mean(critic[:10])
     a = learner.act(batch.obs)
     assert a.shape == (32, 3) and a.abs().max() <= SMALL.sac.action_magnitude
-    for key in ("bonus/visual", "bonus/tactile", "bonus/latent", "bonus/lambda", "temperature/alpha"):
+    last = infos[-1]
+    for key in ("bonus/visual", "bonus/tactile", "bonus/latent", "bonus/lambda", "bonus/gain", "temperature/alpha"):
         assert np.isfinite(last[key]), key
+    assert infos[-1]["losses/dynamics"] < 0.5 * infos[0]["losses/dynamics"]
 
 
 def test_paper_defaults():

@@ -67,9 +67,19 @@ def test_critic_and_dynamics_losses_by_hand():
     loss, _ = losses.critic_loss(torch.tensor([1.0, 2.0]), torch.tensor([0.0, 0.0]), torch.tensor([1.0, 1.0]))
     assert loss.item() == pytest.approx(0.5 + 1.0)
     preds = torch.stack([torch.zeros(2, 2), torch.ones(2, 2)])
-    d, info = losses.dynamics_loss(preds, torch.ones(2, 2))
+    d, info = losses.dynamics_loss({"latent": preds}, {"latent": torch.ones(2, 2)})
     assert d.item() == pytest.approx(1.0)  # member 0 errs by 1 everywhere, member 1 is exact
     assert info["losses/dynamics"] == pytest.approx(0.5)
+
+
+def test_dynamics_loss_weights_each_modality_block_equally_whatever_its_size():
+    # a 64-dim block erring by 1 everywhere and a 1-dim block erring by 1 weigh the same,
+    # so a wide feature block cannot swamp the shared trunk's gradients
+    wide, narrow = torch.zeros(1, 3, 64), torch.zeros(1, 3, 1)
+    d, info = losses.dynamics_loss({"tactile": wide, "reward": narrow},
+                                   {"tactile": torch.ones(3, 64), "reward": torch.ones(3, 1)})
+    assert d.item() == pytest.approx(2.0)
+    assert info["dynamics/tactile"] == pytest.approx(info["dynamics/reward"]) == pytest.approx(1.0)
 
 
 def test_actor_log_prob_matches_the_tanh_gaussian_density():

@@ -16,11 +16,14 @@ Observation, a dict:
 
 ``info`` per step:
 
+* ``pad_contact``: bool (n_objects,), object i touches a taxel geom of a pad
+  and that pad's force map is nonzero: a contact the tactile sensor sees
+  (the interaction metric);
 * ``touched``: bool (n_objects,), object i has a contact with any geom of the
-  hand (palm, fingers or taxels);
-* ``grasped``: bool (n_objects,), object i is in contact with both fingers,
-  not in contact with the table, and its centre is at least `LIFT_HEIGHT`
-  above its resting height: held between the fingers and off the table;
+  hand (palm, finger backs or taxels): hand contact, reported beside it;
+* ``grasped``: bool (n_objects,), the strict grasp: object i touches the
+  taxels of both pads, not the table, and its centre is at least
+  `LIFT_HEIGHT` above its resting height;
 * ``object_pos``: float32 (n_objects, 3), world positions (the privileged
   information pick-and-place relabelling needs);
 * ``task_reward``: the pick-and-place reward of this step, also returned as
@@ -76,17 +79,25 @@ class ExploreEnv(gym.Env):
             observation (state/tactile-only runs, tests).
         max_episode_steps: Truncation length.
         seed: Seed of the first reset when ``reset`` gets none.
+        start_xy_range: Episodes start with the hand at x, y uniform in
+            +-this (metres) around the table centre (default 0.12: the whole
+            table; 0 starts it right above the single scene's cube, for
+            cheap learning tests).
     """
 
     metadata = {"render_modes": []}
 
-    def __init__(self, scene: str = "single", images: bool = True, max_episode_steps: int = 100, seed: int | None = None) -> None:
+    def __init__(self, scene: str = "single", images: bool = True, max_episode_steps: int = 100, seed: int | None = None,
+                 start_xy_range: float = 0.12) -> None:
         import mujoco
 
         from tasks.tactile_sensor import TouchGridReader
 
         xml = sc.scene_xml(scene)  # raises on an unknown scene
         self.scene, self.images, self.max_episode_steps = scene, images, max_episode_steps
+        if not 0.0 <= start_xy_range <= 0.15:
+            raise ValueError(f"start_xy_range must be in [0, 0.15] metres (the workspace), got {start_xy_range}")
+        self.start_xy_range = start_xy_range
         self.objects = sc.SCENES[scene]
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
@@ -118,9 +129,12 @@ class ExploreEnv(gym.Env):
         left, right = ids(_LEFT_BODIES), ids(_RIGHT_BODIES)
         hand_bodies = {b for b in range(m.nbody) if m.body(b).name.startswith("gripper0_")}
         self._geom_side = np.zeros(m.ngeom, np.int8)  # 1 left finger, 2 right finger, 3 other hand
+        self._geom_pad = np.zeros(m.ngeom, np.int8)  # 1 left pad taxel, 2 right pad taxel
         for g in range(m.ngeom):
             b = body_of[g]
             self._geom_side[g] = 1 if b in left else 2 if b in right else 3 if b in hand_bodies else 0
+            if "_taxel_" in (m.geom(g).name or "") and self._geom_side[g] in (1, 2):
+                self._geom_pad[g] = self._geom_side[g]
         self._object_geom = {m.geom(f"{o.name}_geom").id: i for i, o in enumerate(self.objects)}
         self._table_geom = m.geom("table").id
         self._obj_qadr = [m.joint(f"{o.name}_joint").qposadr[0] for o in self.objects]
@@ -147,14 +161,16 @@ class ExploreEnv(gym.Env):
         for obj, adr in zip(self.objects, self._obj_qadr):
             xy = np.asarray(obj.xy) + self._rng.uniform(-JITTER, JITTER, 2)
             d.qpos[adr:adr + 7] = [*xy, sc.TABLE_TOP + obj.half_height, 1, 0, 0, 0]
-        start = self._rng.uniform([-0.12, -0.12, self._start_z], [0.12, 0.12, self._start_z + 0.06])
+        r = self.start_xy_range
+        start = self._rng.uniform([-r, -r, self._start_z], [r, r, self._start_z + 0.06])
         d.qpos[self._carrier_qadr] = start
         d.qpos[self._finger_qadr] = [OPEN_WIDTH, -OPEN_WIDTH]
         self._target = start.copy()
         self._set_ctrl(-1.0)
         mujoco.mj_forward(m, d)
         self._t = 0
-        return self._observation(), self._info()
+        obs = self._observation()
+        return obs, self._info(obs["tactile"])
 
     def _set_ctrl(self, grip: float) -> None:
         d, a = self.data, self._act
@@ -173,11 +189,12 @@ class ExploreEnv(gym.Env):
         self._set_ctrl(a[3])
         mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS)
         self._t += 1
-        info = self._info()
-        return self._observation(), float(info["task_reward"]), False, self._t >= self.max_episode_steps, info
+        obs = self._observation()
+        info = self._info(obs["tactile"])
+        return obs, float(info["task_reward"]), False, self._t >= self.max_episode_steps, info
 
     def contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Per object: (touched by hand, touched by left finger, by right finger, touching table)."""
+        """Per object: (touched by hand, touched by left pad taxels, by right pad taxels, touching table)."""
         n = len(self.objects)
         hand, left, right, table = (np.zeros(n, bool) for _ in range(4))
         d = self.data
@@ -186,23 +203,34 @@ class ExploreEnv(gym.Env):
                 i = self._object_geom.get(int(obj_g))
                 if i is None:
                     continue
-                side = self._geom_side[other]
-                hand[i] |= side > 0
-                left[i] |= side == 1
-                right[i] |= side == 2
+                pad = self._geom_pad[other]
+                hand[i] |= self._geom_side[other] > 0
+                left[i] |= pad == 1
+                right[i] |= pad == 2
                 table[i] |= other == self._table_geom
         return hand, left, right, table
+
+    def get_rng_state(self) -> dict:
+        """The reset generator's state (JSON-ready), for exact resume."""
+        return self._rng.bit_generator.state
+
+    def set_rng_state(self, state: dict) -> None:
+        """Restores what `get_rng_state` returned."""
+        self._rng.bit_generator.state = state
 
     def object_positions(self) -> np.ndarray:
         """World positions of the objects, float32 (n_objects, 3)."""
         return np.array([self.data.qpos[a:a + 3] for a in self._obj_qadr], dtype=np.float32)
 
-    def _info(self) -> dict[str, Any]:
+    def _info(self, tactile: np.ndarray) -> dict[str, Any]:
         touched, left, right, on_table = self.contacts()
         pos = self.object_positions()
         lifted = pos[:, 2] >= self._rest_z + LIFT_HEIGHT
         grasped = left & right & ~on_table & lifted
-        return {"touched": touched, "grasped": grasped, "object_pos": pos,
+        cols = tactile.shape[1] // 2
+        sensed_left, sensed_right = bool(tactile[:, :cols, 0].any()), bool(tactile[:, cols:, 0].any())
+        pad_contact = (left & sensed_left) | (right & sensed_right)
+        return {"pad_contact": pad_contact, "touched": touched, "grasped": grasped, "object_pos": pos,
                 "task_reward": float(self.reward_fn(pos))}
 
     def _observation(self) -> dict[str, np.ndarray]:
