@@ -6,6 +6,8 @@ import argparse
 import dataclasses
 from pathlib import Path
 
+from tacex_dsrl.errors import UserError, user_input
+
 
 def add_selection_arguments(parser: argparse.ArgumentParser) -> None:
     """Adds --preset, --out and the scene / variant / seed / size overrides.
@@ -32,7 +34,7 @@ def experiment_config(args: argparse.Namespace):
     """The ExperimentConfig and output root the options ask for.
 
     Raises:
-        ValueError: On an unknown preset, scene, variant or a malformed seed list.
+        UserError: On an unknown preset, scene, variant or a malformed seed list.
     """
     import torch
 
@@ -40,30 +42,32 @@ def experiment_config(args: argparse.Namespace):
 
     torch.set_num_threads(args.threads)
     if args.preset not in ex.PRESETS:
-        raise ValueError(f"unknown preset {args.preset!r}; accepted: {', '.join(ex.PRESETS)}")
+        raise UserError(f"unknown preset {args.preset!r}; accepted: {', '.join(ex.PRESETS)}")
     cfg = ex.PRESETS[args.preset]
     changes = {}
     if args.scenes:
         changes["scenes"] = tuple(s.strip() for s in args.scenes.split(","))
         bad = [s for s in changes["scenes"] if s not in ("single", "multi")]
         if bad:
-            raise ValueError(f"unknown scene(s) {bad}; accepted: single, multi")
+            raise UserError(f"unknown scene(s) {bad}; accepted: single, multi")
     if args.variants:
-        changes["variants"] = ex.check_variants([v.strip() for v in args.variants.split(";")])
+        with user_input():
+            changes["variants"] = ex.check_variants([v.strip() for v in args.variants.split(";")])
     if args.seeds:
         try:
             changes["seeds"] = tuple(int(s) for s in args.seeds.split(","))
         except ValueError:
-            raise ValueError(f"--seeds {args.seeds!r} is not a comma list of integers, e.g. 0,1,2") from None
+            raise UserError(f"--seeds {args.seeds!r} is not a comma list of integers, e.g. 0,1,2") from None
     if getattr(args, "keep_buffers", False):
         changes["keep_buffers"] = True
     for name in ("steps", "offline_updates"):
         value = getattr(args, name)
         if value is not None:
             if value <= 0:
-                raise ValueError(f"--{name.replace('_', '-')} must be positive, got {value}")
+                raise UserError(f"--{name.replace('_', '-')} must be positive, got {value}")
             changes[name] = value
-    cfg = dataclasses.replace(cfg, **changes)
+    with user_input():  # the config's own range checks
+        cfg = dataclasses.replace(cfg, **changes)
     return cfg, args.out or Path("runs") / f"explore-{args.preset}"
 
 

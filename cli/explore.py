@@ -12,6 +12,7 @@ import argparse
 from pathlib import Path
 
 from cli.experiment_args import add_selection_arguments, env_fn, experiment_config
+from tacex_dsrl.errors import UserError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         out = ex.run_dir(root, scene, variant, seed)
         if out.exists() and any(out.iterdir()) and not args.resume:
             if not args.overwrite:
-                raise ValueError(f"{str(out)!r} already holds a run; pass --resume to continue it or --overwrite to replace it")
+                raise UserError(f"{str(out)!r} already holds a run; pass --resume to continue it or --overwrite to replace it")
             shutil.rmtree(out)
         r = ex.run_one(env_fn(cfg), pick_place_reward, scene, variant, seed, cfg, out)
         offline = f", offline return {r['final_return']:.3f}" if "final_return" in r else ""

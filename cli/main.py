@@ -11,6 +11,8 @@ import argparse
 import importlib
 import sys
 
+from tacex_dsrl.errors import UserError
+
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "train": ("cli.train", "train a steering head on a tactile LIBERO task (DSRL, TacEx bonus, baselines)"),
@@ -19,10 +21,6 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "offline": ("cli.offline", "relabel frozen exploration buffers with pick-and-place reward, train SAC offline, plot"),
     "push": ("cli.push", "upload a trained steering head to the Hugging Face Hub"),
 }
-
-
-class UserError(Exception):
-    """Bad input from the user: printed as one sentence, exit status 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,27 +34,41 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def build_subcommand_parser(name: str) -> argparse.ArgumentParser:
+    """Imports subcommand ``name``'s module and builds its parser with all its options.
+
+    Args:
+        name: A key of ``SUBCOMMANDS``.
+    """
+    module, help_text = SUBCOMMANDS[name]
+    parser = argparse.ArgumentParser(prog=f"tacex-dsrl {name}", description=help_text)
+    importlib.import_module(module).add_arguments(parser)
+    return parser
+
+
 def main(argv: list[str] | None = None) -> int:
     """Runs ``tacex-dsrl``; returns the process exit status.
+
+    Bad input (a ``UserError``, or a missing file the user named) is printed
+    as one sentence with exit status 2; any other exception is a bug and
+    keeps its traceback.
 
     Args:
         argv: Arguments without the program name (default: ``sys.argv[1:]``).
     """
     argv = sys.argv[1:] if argv is None else argv
-    parser = build_parser()
-    # Parse the command name first, then let its module add its own options.
-    known, _ = parser.parse_known_args(argv)
-    if known.command is None:
+    if not argv or argv[0] not in SUBCOMMANDS:
+        # No subcommand, --help or an unknown name: the top-level parser answers (and exits on an error).
+        parser = build_parser()
+        parser.parse_args(argv)
         parser.print_help()
         return 0
-    module = importlib.import_module(known._module)
-    sub_parser = argparse.ArgumentParser(prog=f"tacex-dsrl {known.command}")
-    module.add_arguments(sub_parser)
-    args = sub_parser.parse_args(argv[1:])
+    # The subcommand's own parser answers its --help, so it lists the subcommand's options.
+    args = build_subcommand_parser(argv[0]).parse_args(argv[1:])
     try:
-        return int(module.run(args) or 0)
-    except (UserError, ValueError, FileNotFoundError) as err:
-        print(f"tacex-dsrl {known.command}: error: {err}", file=sys.stderr)
+        return int(importlib.import_module(SUBCOMMANDS[argv[0]][0]).run(args) or 0)
+    except (UserError, FileNotFoundError) as err:
+        print(f"tacex-dsrl {argv[0]}: error: {err}", file=sys.stderr)
         return 2
 
 

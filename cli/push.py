@@ -11,6 +11,8 @@ import argparse
 import tempfile
 from pathlib import Path
 
+from tacex_dsrl.errors import UserError, user_input
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Adds the push options.
@@ -34,12 +36,13 @@ def run(args: argparse.Namespace) -> int:
 
     if args.dry_run:
         if not REPO_ID.match(args.repo_id):
-            raise ValueError(f"--repo-id {args.repo_id!r} is not of the form owner/name")
-        with tempfile.TemporaryDirectory(prefix="tacex-push-") as staging:
+            raise UserError(f"--repo-id {args.repo_id!r} is not of the form owner/name")
+        with tempfile.TemporaryDirectory(prefix="tacex-push-") as staging, user_input():
             files = stage_steering_head(args.run, staging)
             sizes = ", ".join(f"{f.name} ({f.stat().st_size:,} bytes)" for f in files)
         print(f"would upload to {args.repo_id}: {sizes}")
         return 0
-    url = push_steering_head(args.run, args.repo_id, private=args.private)
+    with user_input():  # a bad repo id, an unreadable head, or the Hub refusing the upload
+        url = push_steering_head(args.run, args.repo_id, private=args.private)
     print(f"uploaded steering head from {args.run} to {url}")
     return 0

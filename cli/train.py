@@ -10,6 +10,8 @@ import argparse
 import dataclasses
 import json
 
+from tacex_dsrl.errors import UserError
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Adds the train options.
@@ -38,7 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--utd", type=int, default=None, help="override the paper's 20 gradient steps per transition")
     parser.add_argument("--warmup", type=int, default=None, help="override the paper's 500 warm-up env steps")
     parser.add_argument("--max-episode-steps", type=int, default=None, help="episode truncation (default: 400)")
-    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--device", default="auto",
+                        help="torch device: auto (CUDA when available, else cpu), cpu, cuda, cuda:N (default: auto)")
     parser.add_argument("--tokenizer", default=None, help="local tokenizer directory for the VLA (offline use)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -61,10 +64,10 @@ def request_from_args(args: argparse.Namespace):
     cfg = LearnerConfig()
     overrides = {k: v for k, v in (("batch_size", args.batch_size), ("utd", args.utd), ("warmup_steps", args.warmup)) if v is not None}
     if any(v is not None and v < (0 if k == "warmup_steps" else 1) for k, v in overrides.items()):
-        raise ValueError(f"--batch-size and --utd must be >= 1 and --warmup >= 0; got {overrides}")
+        raise UserError(f"--batch-size and --utd must be >= 1 and --warmup >= 0; got {overrides}")
     cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, **overrides))
     if args.steps < 1 or args.eval_every < 1 or args.eval_episodes < 1:
-        raise ValueError(f"--steps, --eval-every and --eval-episodes must be >= 1; got {args.steps}, {args.eval_every}, {args.eval_episodes}")
+        raise UserError(f"--steps, --eval-every and --eval-episodes must be >= 1; got {args.steps}, {args.eval_every}, {args.eval_episodes}")
     run = DSRLConfig(total_env_steps=args.steps, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
                      checkpoint_every=args.checkpoint_every or args.eval_every, seed=args.seed, device=args.device)
     return req, cfg, run
@@ -82,8 +85,8 @@ def run(args: argparse.Namespace) -> int:
     req, cfg, run_cfg = request_from_args(args)
     try:
         summary = train(req, cfg, run_cfg, progress=not args.no_progress)
-    except TrainingDiverged as err:
-        raise ValueError(str(err)) from None
+    except TrainingDiverged as err:  # not bad input, but its sentence (the last good checkpoint) is all the user needs
+        raise UserError(str(err)) from None
     figures = {k: summary[k] for k in ("final_return", "normalized_auc", "final_success_rate", "env_steps", "gradient_steps")}
     print(json.dumps(figures))
     print(f"run directory: {req.out} (steering head: {req.out}/steering_head)")

@@ -21,6 +21,7 @@ import torch
 
 from policies.steering_head import SteeringHead
 from policies.vla import VLADecoder, load_decoder
+from tacex_dsrl.errors import UserError, user_input
 from tacex_dsrl.summary import success_stderr
 
 
@@ -42,9 +43,9 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
-            raise ValueError(f"episodes must be >= 1; got {self.episodes}")
+            raise UserError(f"episodes must be >= 1; got {self.episodes}")
         if self.query_frequency < 1:
-            raise ValueError(f"query_frequency must be >= 1; got {self.query_frequency}")
+            raise UserError(f"query_frequency must be >= 1; got {self.query_frequency}")
 
 
 @dataclass
@@ -115,16 +116,16 @@ def evaluate(
         task: Task name for the summary.
 
     Raises:
-        ValueError: The chunk is shorter than ``query_frequency``, or the head's
+        UserError: The chunk is shorter than ``query_frequency``, or the head's
             noise space does not fit the decoder.
     """
     if decoder.chunk_size < cfg.query_frequency:
-        raise ValueError(
+        raise UserError(
             f"query_frequency {cfg.query_frequency} exceeds the policy's action chunk of {decoder.chunk_size}; "
             f"pass a query frequency of at most {decoder.chunk_size}"
         )
     if head is not None and head.noise_space.noise_shape != decoder.noise_shape:
-        raise ValueError(
+        raise UserError(
             f"the steering head makes noise of shape {head.noise_space.noise_shape}, but the policy starts from "
             f"{decoder.noise_shape}; use a head trained for this policy"
         )
@@ -217,7 +218,7 @@ def evaluate_on_task(
     steering_head: str | Path | None = None,
     max_episode_steps: int | None = None,
     image_size: int | None = None,
-    device: str = "cpu",
+    device: str = "auto",
     tokenizer: str | None = None,
     video: str | Path | None = None,
 ) -> EvalSummary:
@@ -230,18 +231,24 @@ def evaluate_on_task(
         steering_head: Steering head directory or repo id; None for Gaussian noise.
         max_episode_steps: Truncation (default: the task's 400).
         image_size: Camera size (default: the policy's declared image size).
-        device: Torch device of the VLA and head.
+        device: Torch device of the VLA and head (``"auto"``: CUDA when available, else CPU).
         tokenizer: Local tokenizer directory replacing the checkpoint's.
         video: MP4 path for episode ``cfg.video_episode`` (0 if None).
+
+    Raises:
+        UserError: A bad task, device, policy, steering head or episode length.
+        FileNotFoundError: The policy or steering head cannot be found or downloaded.
     """
     import tasks
 
-    name = f"libero_90/{tasks.parse_task_name(task)}"
-    head = None if steering_head is None else SteeringHead.from_pretrained(steering_head, device=device)
-    decoder = load_decoder(policy, device=device, tokenizer=tokenizer)
-    size = image_size or decoder_image_size(decoder)
-    kwargs = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
-    env = tasks.make_env(name, tactile=True, image_size=size, seed=cfg.seed, **kwargs)
+    with user_input():  # everything the caller names is checked before the first episode
+        name = f"libero_90/{tasks.parse_task_name(task)}"
+        device = resolve_device(device)
+        head = None if steering_head is None else SteeringHead.from_pretrained(steering_head, device=device)
+        decoder = load_decoder(policy, device=device, tokenizer=tokenizer)
+        size = image_size or decoder_image_size(decoder)
+        kwargs = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
+        env = tasks.make_env(name, tactile=True, image_size=size, seed=cfg.seed, **kwargs)
     if video is not None and cfg.video_episode is None:
         cfg = EvalConfig(cfg.episodes, cfg.seed, cfg.query_frequency, video_episode=0)
     frames: list[np.ndarray] | None = [] if video is not None else None
@@ -264,3 +271,29 @@ def decoder_image_size(decoder: VLADecoder) -> int:
     if not features:
         return 128
     return int(next(iter(features.values())).shape[-1])
+
+
+def resolve_device(name: str) -> str:
+    """The torch device ``name`` asks for, checked against this machine.
+
+    Args:
+        name: ``"auto"`` (CUDA when available, else CPU), ``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"mps"``.
+
+    Raises:
+        UserError: ``name`` is not a torch device, or this machine does not have it.
+    """
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError):
+        raise UserError(f"--device {name!r} is not a torch device; accepted: auto, cpu, cuda, cuda:N, mps") from None
+    available = {"cpu": True, "cuda": torch.cuda.is_available(), "mps": torch.backends.mps.is_available()}
+    have = ", ".join(["auto", *(k for k, ok in available.items() if ok)])
+    if not available.get(device.type, False):
+        raise UserError(f"--device {name!r} is not available on this machine (torch sees no {device.type}); "
+                        f"accepted here: {have}")
+    if device.type == "cuda" and (device.index or 0) >= torch.cuda.device_count():
+        raise UserError(f"--device {name!r} names GPU {device.index}, but this machine has {torch.cuda.device_count()}; "
+                        f"accepted: cuda:0 to cuda:{torch.cuda.device_count() - 1}, or auto")
+    return str(device)

@@ -22,6 +22,7 @@ from torch import nn
 from policies.hub import resolve_pretrained
 from policies.noise import NoiseSpace
 from tacex_dsrl.config import EncoderConfig, SACConfig, from_dict, to_dict
+from tacex_dsrl.errors import UserError
 from tacex_dsrl.networks import Actor, Encoder, concat_features, resize_uint8
 from tacex_dsrl.types import Observation, ObservationSpec
 
@@ -166,18 +167,28 @@ class SteeringHead(nn.Module):
 
         Raises:
             FileNotFoundError: Files are missing or the repo cannot be downloaded.
-            ValueError: The files are not a steering head, or weights and config disagree.
+            UserError: The files are not a steering head, are malformed or cut short, or weights and config disagree.
         """
+        from safetensors import SafetensorError
         from safetensors.torch import load_file
 
         path = resolve_pretrained(name_or_path, HEAD_FILES, "steering head")
-        head = cls.from_config(json.loads((path / "config.json").read_text()), str(name_or_path))
-        state = load_file(str(path / "model.safetensors"), device=device)
+        redo = "save the head again with SteeringHead.save_pretrained, or download it again"
+        try:
+            config = json.loads((path / "config.json").read_text())
+        except ValueError as err:
+            raise UserError(f"steering head {str(name_or_path)!r}: config.json is not valid JSON ({err}); {redo}") from None
+        head = cls.from_config(config, str(name_or_path))
+        try:
+            state = load_file(str(path / "model.safetensors"), device=device)
+        except SafetensorError as err:
+            raise UserError(f"steering head {str(name_or_path)!r}: model.safetensors is not a complete safetensors "
+                            f"file ({err}); {redo}") from None
         try:
             head.load_state_dict(state, strict=True)
         except RuntimeError as err:
             first = str(err).splitlines()[1].strip() if "\n" in str(err) else str(err)
-            raise ValueError(f"steering head {str(name_or_path)!r}: weights do not match its config.json ({first})") from None
+            raise UserError(f"steering head {str(name_or_path)!r}: weights do not match its config.json ({first})") from None
         head.source = str(name_or_path)
         return head.to(device).eval()
 
@@ -188,18 +199,37 @@ class SteeringHead(nn.Module):
         Args:
             config: Dict as ``config_dict`` returns (or config.json holds).
             name: Where it came from, for messages.
+
+        Raises:
+            UserError: ``config`` is not a steering head's, or one of its fields is missing or malformed.
         """
-        if config.get("type") != HEAD_TYPE:
-            raise ValueError(f"{name!r} is not a steering head: config.json has type {config.get('type')!r}, expected {HEAD_TYPE!r}")
-        spec = config["spec"]
-        spec = ObservationSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in spec.items()})
-        return cls(
-            spec,
-            NoiseSpace(**config["noise"]),
-            from_dict(EncoderConfig, config["encoder"]),
-            from_dict(SACConfig, config["sac"]),
-            HeadInfo(**config.get("info", {})),
-        )
+        kind = config.get("type") if isinstance(config, Mapping) else type(config).__name__
+        if kind != HEAD_TYPE:
+            raise UserError(f"{name!r} is not a steering head: config.json has type {kind!r}, expected {HEAD_TYPE!r}")
+        return cls(*(_config_field(config, key, build, name) for key, build in _CONFIG_FIELDS.items()))
+
+
+def _spec(fields: Mapping[str, Any]) -> ObservationSpec:
+    return ObservationSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
+
+
+# config.json field -> its builder, in SteeringHead's argument order
+_CONFIG_FIELDS = {
+    "spec": _spec,
+    "noise": lambda fields: NoiseSpace(**fields),
+    "encoder": lambda fields: from_dict(EncoderConfig, fields),
+    "sac": lambda fields: from_dict(SACConfig, fields),
+    "info": lambda fields: HeadInfo(**fields),
+}
+
+
+def _config_field(config: Mapping[str, Any], key: str, build, name: str):
+    try:
+        return build(config.get(key, {}) if key == "info" else config[key])
+    except (KeyError, TypeError, AttributeError, ValueError) as err:
+        reason = "it is missing" if isinstance(err, KeyError) and key not in config else f"{type(err).__name__}: {err}"
+        raise UserError(f"steering head {name!r}: config.json field {key!r} is malformed ({reason}); it must be as "
+                        "SteeringHead.save_pretrained writes it") from None
 
 
 def _shape(spec: ObservationSpec, key: str) -> tuple[int, ...]:

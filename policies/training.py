@@ -22,9 +22,10 @@ from pathlib import Path
 from typing import Any
 
 from policies.dsrl import make_variant
-from tacex_dsrl.checkpoint import atomic_write
+from tacex_dsrl.checkpoint import atomic_write, latest_checkpoint, read_metadata
 from tacex_dsrl.config import LearnerConfig, to_dict
-from tacex_dsrl.dsrl import DSRLConfig, RunDir, run_summary, train_dsrl
+from tacex_dsrl.dsrl import DSRLConfig, run_summary, train_dsrl
+from tacex_dsrl.errors import UserError, user_input
 from tacex_dsrl.weights import parse_weights
 
 DEFAULT_POLICY = "lerobot/pi0_libero_finetuned"  # LeRobot's π0 fine-tuned on LIBERO
@@ -77,7 +78,7 @@ def resolved_config(req: TrainRequest, learner_cfg: LearnerConfig, cfg: DSRLConf
 
 
 def check_run_dir(out: Path, config: dict[str, Any], resume: bool) -> None:
-    """Refuses to overwrite a run, or to resume one written with another config.
+    """Refuses to overwrite a run, or to resume one written with another config or a broken checkpoint.
 
     Args:
         out: Run directory.
@@ -85,22 +86,28 @@ def check_run_dir(out: Path, config: dict[str, Any], resume: bool) -> None:
         resume: Whether the request resumes.
 
     Raises:
-        ValueError: One sentence naming the problem and what to do.
+        UserError: One sentence naming the problem and what to do.
     """
     saved = out / "config.json"
     if not resume:
         if out.exists() and any(out.iterdir()):
-            raise ValueError(f"run directory {str(out)!r} is not empty; pass --resume {out} to continue it, or a new --out")
+            raise UserError(f"run directory {str(out)!r} is not empty; pass --resume {out} to continue it, or a new --out")
         return
     if not saved.is_file():
-        raise ValueError(f"--resume {str(out)!r} holds no run (no config.json); start it without --resume")
-    theirs = json.loads(saved.read_text())
+        raise UserError(f"--resume {str(out)!r} holds no run (no config.json); start it without --resume")
+    try:
+        theirs = json.loads(saved.read_text())
+    except ValueError:
+        raise UserError(f"--resume {str(out)!r}: its config.json is not valid JSON; restore it or start a new --out") from None
     diffs = sorted(_diff(theirs, json.loads(json.dumps(config))))
     if diffs:
-        raise ValueError(f"--resume {str(out)!r} was written with another config (differs in {', '.join(diffs[:4])}); "
+        raise UserError(f"--resume {str(out)!r} was written with another config (differs in {', '.join(diffs[:4])}); "
                          "resume with the same options or start a new --out")
-    if RunDir(out).latest() is None:
-        raise ValueError(f"--resume {str(out)!r} has no checkpoint yet; start it again without --resume in a new --out")
+    checkpoint = latest_checkpoint(out / "checkpoints")
+    if checkpoint is None:
+        raise UserError(f"--resume {str(out)!r} has no checkpoint yet; start it again without --resume in a new --out")
+    for path in sorted(checkpoint.glob("*.safetensors")):
+        read_metadata(path)  # a file cut short is refused now, not after the VLA has loaded
 
 
 def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
@@ -120,23 +127,25 @@ def train(req: TrainRequest, learner_cfg: LearnerConfig = LearnerConfig(), cfg: 
         progress: Show a progress bar.
 
     Raises:
-        ValueError: Bad task, weights, variant, run directory or resumed config.
+        UserError: Bad task, weights, variant, device, policy, run directory, resumed config or checkpoint.
         FileNotFoundError: The policy cannot be found or downloaded.
         tacex_dsrl.dsrl.TrainingDiverged: A loss became NaN or Inf.
     """
     import tasks
-    from policies.evaluation import decoder_image_size
+    from policies.evaluation import decoder_image_size, resolve_device
     from policies.vla import load_decoder
 
-    config = resolved_config(req, learner_cfg, cfg)
     out = Path(req.out)
-    check_run_dir(out, config, req.resume)
-    weights = None if req.weights is None else parse_weights(req.weights)
-    variant = make_variant(req.variant, weights, explore_steps=req.explore_steps)
-    decoder = load_decoder(req.policy, device=cfg.device, tokenizer=req.tokenizer)
-    noise_space = decoder.noise_space(req.noise, learner_cfg.sac.action_magnitude)
-    kwargs = {} if req.max_episode_steps is None else {"max_episode_steps": req.max_episode_steps}
-    env = tasks.make_env(config["request"]["task"], tactile=True, image_size=decoder_image_size(decoder), seed=cfg.seed, **kwargs)
+    with user_input():  # everything the request names is checked here, before anything is written
+        cfg = dataclasses.replace(cfg, device=resolve_device(cfg.device))
+        config = resolved_config(req, learner_cfg, cfg)
+        check_run_dir(out, config, req.resume)
+        weights = None if req.weights is None else parse_weights(req.weights)
+        variant = make_variant(req.variant, weights, explore_steps=req.explore_steps)
+        decoder = load_decoder(req.policy, device=cfg.device, tokenizer=req.tokenizer)
+        noise_space = decoder.noise_space(req.noise, learner_cfg.sac.action_magnitude)
+        kwargs = {} if req.max_episode_steps is None else {"max_episode_steps": req.max_episode_steps}
+        env = tasks.make_env(config["request"]["task"], tactile=True, image_size=decoder_image_size(decoder), seed=cfg.seed, **kwargs)
     decoder.instruction = env.unwrapped.task_description
     out.mkdir(parents=True, exist_ok=True)
     if not req.resume:

@@ -15,6 +15,8 @@ from typing import Any
 import torch
 from safetensors.torch import load_file, save_file
 
+from tacex_dsrl.errors import UserError
+
 
 def atomic_write(path: str | Path, write: Any) -> None:
     """Writes a file via a temporary sibling and ``os.replace``.
@@ -55,17 +57,63 @@ def save_tensors(path: str | Path, tensors: dict[str, torch.Tensor], metadata: d
 def load_tensors(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
     """Loads what ``save_tensors`` wrote: (tensors, metadata).
 
+    Args:
+        path: A ``.safetensors`` file.
+
     Raises:
         FileNotFoundError: If ``path`` does not exist.
+        UserError: If ``path`` is not a complete safetensors file (cut short by a crash or a partial copy).
     """
+    meta = read_metadata(path)  # checks the file is complete before loading it
+    return load_file(str(path)), meta
+
+
+def read_metadata(path: str | Path) -> dict[str, Any]:
+    """The JSON metadata ``save_tensors`` stored in a file's header; checks the file is complete.
+
+    Args:
+        path: A ``.safetensors`` file.
+
+    Raises:
+        FileNotFoundError: If ``path`` does not exist.
+        UserError: If ``path`` is not a complete safetensors file.
+    """
+    from safetensors import SafetensorError, safe_open
+
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint file at {path}")
-    from safetensors import safe_open
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            return json.loads((f.metadata() or {}).get("json", "{}"))
+    except SafetensorError as err:
+        raise UserError(f"{path} is not a complete safetensors file ({err}); it was cut short by a crash or a "
+                        "partial copy, so restore it or start a new run") from None
 
-    with safe_open(str(path), framework="pt") as f:
-        meta = json.loads((f.metadata() or {}).get("json", "{}"))
-    return load_file(str(path)), meta
+
+def latest_checkpoint(checkpoints: str | Path) -> Path | None:
+    """The checkpoint directory ``checkpoints/latest.json`` names, if there is a pointer.
+
+    Args:
+        checkpoints: A run's checkpoints directory.
+
+    Raises:
+        UserError: The pointer is not ``{"checkpoint": NAME}`` with NAME a directory inside ``checkpoints``.
+    """
+    checkpoints = Path(checkpoints)
+    pointer = checkpoints / "latest.json"
+    if not pointer.is_file():
+        return None
+    try:
+        name = json.loads(pointer.read_text())["checkpoint"]
+    except (ValueError, KeyError, TypeError):
+        raise UserError(f"{pointer} is not of the form {{\"checkpoint\": \"step_000000080\"}}; "
+                        "restore it or start a new run") from None
+    target = checkpoints / str(name)
+    if not isinstance(name, str) or target.resolve().parent != checkpoints.resolve() or not target.is_dir():
+        raise UserError(f"{pointer} points at {name!r}, which is not a checkpoint directory inside {checkpoints}; "
+                        "it must name one of them, e.g. \"step_000000080\"")
+    return target
 
 
 def optimizer_to_flat(prefix: str, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:

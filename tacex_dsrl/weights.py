@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from tacex_dsrl.errors import UserError
+
 MODALITIES = ("visual", "tactile", "latent")  # the order of "--weights v,iota,z"
 
 
@@ -26,7 +28,7 @@ class ModalityWeights:
         for name in MODALITIES:
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0:
-                raise ValueError(f"modality weight {name}={value!r} is invalid; weights must be finite and >= 0")
+                raise UserError(f"modality weight {name}={value!r} is invalid; weights must be finite and >= 0")
 
     @property
     def any(self) -> bool:
@@ -47,18 +49,18 @@ def parse_weights(text: str, require_bonus: bool = True) -> ModalityWeights:
         require_bonus: Refuse all-zero weights (a bonus was requested).
 
     Raises:
-        ValueError: One sentence naming the bad value and what is accepted.
+        UserError: One sentence naming the bad value and what is accepted.
     """
     accepted = 'three comma-separated non-negative numbers "omega_v,omega_iota,omega_z", e.g. "1,1,0"'
     parts = [p.strip() for p in str(text).split(",")]
     if len(parts) != 3:
-        raise ValueError(f"--weights {text!r} has {len(parts)} value(s); expected {accepted}")
+        raise UserError(f"--weights {text!r} has {len(parts)} value(s); expected {accepted}")
     try:
         values = [float(p) for p in parts]
     except ValueError:
-        raise ValueError(f"--weights {text!r} is not numeric; expected {accepted}") from None
+        raise UserError(f"--weights {text!r} is not numeric; expected {accepted}") from None
     if any(not math.isfinite(v) or v < 0 for v in values):
-        raise ValueError(f"--weights {text!r} has a negative or non-finite value; expected {accepted}")
+        raise UserError(f"--weights {text!r} has a negative or non-finite value; expected {accepted}")
     if require_bonus and not any(v > 0 for v in values):
-        raise ValueError(f"--weights {text!r} is all zero, so there is no bonus; expected at least one positive weight")
+        raise UserError(f"--weights {text!r} is all zero, so there is no bonus; expected at least one positive weight")
     return ModalityWeights(*values)

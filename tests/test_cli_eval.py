@@ -108,7 +108,7 @@ def test_eval_runs_task_58_with_the_small_pi0_and_a_steering_head(tmp_path, caps
     policy = pf.checkpoint("pi0")
     small_head().save_pretrained(tmp_path / "head")
     out = tmp_path / "gauss.json"
-    common = ["--policy", str(policy), "--task", "58", "--episodes", "2", "--seed", "3", "--max-steps", "40"]
+    common = ["--policy", str(policy), "--task", "58", "--episodes", "2", "--seed", "3", "--max-episode-steps", "40"]
     with pf.shrunk_pi0():
         assert main(["eval", *common, "--output", str(out), "--video", str(tmp_path / "ep.mp4")]) == 0
         assert main(["eval", *common, "--steering-head", str(tmp_path / "head"), "--output", str(tmp_path / "head.json")]) == 0
@@ -124,3 +124,19 @@ def test_eval_runs_task_58_with_the_small_pi0_and_a_steering_head(tmp_path, caps
 
     with av.open(str(tmp_path / "ep.mp4")) as video:
         assert sum(1 for _ in video.decode(video=0)) == 41  # the reset frame and 40 steps
+
+
+def test_eval_with_a_truncated_or_malformed_steering_head_is_one_sentence(tmp_path, capsys):
+    small_head().save_pretrained(tmp_path / "head")
+    weights = tmp_path / "head" / "model.safetensors"
+    weights.write_bytes(weights.read_bytes()[:1000])
+    common = ["eval", "--policy", "x", "--task", "58", "--steering-head", str(tmp_path / "head")]
+    assert main([*common, "--output", str(tmp_path / "a.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "model.safetensors is not a complete safetensors file" in err[0], err
+    config = json.loads((tmp_path / "head" / "config.json").read_text())
+    (tmp_path / "head" / "config.json").write_text(json.dumps(config | {"noise": [50, 32]}))
+    assert main([*common, "--output", str(tmp_path / "b.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "config.json field 'noise' is malformed" in err[0], err
+    assert not (tmp_path / "a.json").exists() and not (tmp_path / "b.json").exists()

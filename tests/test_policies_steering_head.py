@@ -13,6 +13,7 @@ import policy_fixtures as pf
 from policies.noise import NoiseSpace
 from policies.steering_head import HeadInfo, SteeringHead
 from tacex_dsrl.config import EncoderConfig, SACConfig
+from tacex_dsrl.errors import UserError
 from tacex_dsrl.types import ObservationSpec
 
 SPEC = ObservationSpec(image_shape=(32, 32, 3), tactile_shape=(32, 64, 3), state_dim=8)
@@ -97,3 +98,36 @@ def test_actor_magnitude_must_match_the_noise_space():
     head = SteeringHead(SPEC, NoiseSpace("tiled", 50, 32, 2.0), SMALL_ENCODER, dataclasses.replace(SMALL_SAC, action_magnitude=2.0))
     w, _ = head(head.observation(env_obs(64)))
     assert w.abs().max() <= 2.0 and w.abs().max() > 1e-3
+
+
+@pytest.mark.parametrize("field, value, reason", [
+    ("spec", ["image_shape", [32, 32, 3]], "AttributeError"),  # a list where a mapping belongs
+    ("noise", {"kind": "tiled", "chunk": 50}, "TypeError"),
+    ("sac", {"hidden": [32, 32], "widths": 3}, "unknown SACConfig field(s) ['widths']"),
+    ("encoder", None, "it is missing"),
+])
+def test_a_malformed_config_field_is_named_in_one_sentence(tmp_path, field, value, reason):
+    make_head().save_pretrained(tmp_path)
+    config = json.loads((tmp_path / "config.json").read_text())
+    if value is None:
+        del config[field]
+    else:
+        config[field] = value
+    (tmp_path / "config.json").write_text(json.dumps(config))
+    with pytest.raises(UserError, match=f"config.json field '{field}' is malformed") as err:
+        SteeringHead.from_pretrained(tmp_path)
+    assert reason in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_truncated_or_unreadable_head_is_one_sentence(tmp_path):
+    make_head().save_pretrained(tmp_path)
+    weights = tmp_path / "model.safetensors"
+    weights.write_bytes(weights.read_bytes()[:1000])
+    with pytest.raises(UserError, match="model.safetensors is not a complete safetensors file"):
+        SteeringHead.from_pretrained(tmp_path)
+    (tmp_path / "config.json").write_text('{"type": ')
+    with pytest.raises(UserError, match="config.json is not valid JSON"):
+        SteeringHead.from_pretrained(tmp_path)
+    (tmp_path / "config.json").write_text("[1, 2]")
+    with pytest.raises(UserError, match="is not a steering head"):
+        SteeringHead.from_pretrained(tmp_path)
