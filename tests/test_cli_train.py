@@ -63,3 +63,8 @@ def test_resume_refuses_a_malformed_latest_pointer(tmp_path, capsys):
     _stopped_run(tmp_path / "run")
     (tmp_path / "run" / "checkpoints" / "latest.json").write_text('["step_000000040"]')
     assert "latest.json is not of the form" in _resume(tmp_path / "run", capsys)
+
+
+def test_an_intact_stopped_run_passes_the_checks_and_goes_on_to_load_the_policy(tmp_path, capsys):
+    _stopped_run(tmp_path / "run")
+    assert "'/not/loaded/before/the/checks'" in _resume(tmp_path / "run", capsys)  # the first thing after the checks
