@@ -20,7 +20,7 @@ import statistics
 import torch
 
 import tasks
-from tacex_dsrl.explore_experiment import build_learner, cpu_learner_config
+from tacex_dsrl.explore_experiment import build_learner, cpu_learner_config, uses_images
 from tacex_dsrl.exploration import make_buffer, run_exploration, spec_of
 
 
@@ -35,8 +35,9 @@ def measure(scene: str, variant: str, steps: int, seed: int) -> tuple[float, flo
     """
     cfg = cpu_learner_config()
     cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, warmup_steps=min(50, steps // 4)))
-    env = tasks.make_env(f"explore/{scene}", max_episode_steps=50, seed=seed)
-    spec = spec_of(env.observation_space)
+    images = uses_images(variant)
+    env = tasks.make_env(f"explore/{scene}", images=images, max_episode_steps=50, seed=seed)
+    spec = spec_of(env.observation_space, ("image", "tactile", "state") if images else ("tactile", "state"))
     learner = build_learner(variant, spec, 4, cfg)
     buffer = make_buffer(spec, 4, len(env.object_names), steps, seed)
     log = run_exploration(env, learner, buffer, steps, cfg.train, seed)
@@ -50,7 +51,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--scene", default="single")
-    parser.add_argument("--weights", default="1,1,0")
+    parser.add_argument("--weights", default="0,1,0", help="weights of the learning run (1,1,0 adds the camera)")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -62,7 +63,7 @@ def main() -> None:
     r_env = statistics.median(x[0] for x in rand)
     print(f"explore/{args.scene}, {args.steps} steps x {args.repeats} repeats, torch threads {args.threads}")
     print(f"TacEx ({args.weights}): {t_env:.1f} env steps/s, {t_grad:.1f} gradient steps/s (UTD 1 after warm-up)")
-    print(f"random:        {r_env:.1f} env steps/s")
+    print(f"random:        {r_env:.1f} env steps/s (no camera)")
     print(f"ratio random / TacEx env steps per second: {r_env / t_env:.1f}x")
 
 

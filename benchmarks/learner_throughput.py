@@ -119,19 +119,19 @@ def main(argv: list[str] | None = None) -> int:
     torch.manual_seed(0)
     loop = MaxInfoSACLearner(SPEC, ACTION_DIM, parse_weights("1,1,0"), cfg, args.device)
     loop.dynamics.net = LoopEnsembleMLP(loop.dynamics.net).to(args.device)
-    loop.dynamics_opt = torch.optim.AdamW(loop.dynamics.parameters(), lr=cfg.dynamics.lr,
-                                          weight_decay=cfg.dynamics.weight_decay)
+    loop.curiosity.dynamics_opt = torch.optim.AdamW(loop.dynamics.parameters(), lr=cfg.dynamics.lr,
+                                                    weight_decay=cfg.dynamics.weight_decay)
     updates["ours MaxInfoSAC (Python loop over members)"] = lambda: loop.update(batch)
     # The ensemble step alone (forward, loss, backward, AdamW), where the member loop shows.
-    s_in = torch.randn(args.batch_size, mis.encoder.out_dim, device=args.device)
+    s_in = torch.randn(args.batch_size, mis.curiosity.input_stats.mean.numel(), device=args.device)
     a_in = torch.rand(args.batch_size, ACTION_DIM, device=args.device) * 2 - 1
     for name, learner in (("batched", mis), ("loop", loop)):
         def dyn_step(learner=learner):
             preds = torch.cat(list(learner.dynamics(s_in, a_in).values()), dim=-1)
             loss = preds.square().mean()
-            learner.dynamics_opt.zero_grad()
+            learner.curiosity.dynamics_opt.zero_grad()
             loss.backward()
-            learner.dynamics_opt.step()
+            learner.curiosity.dynamics_opt.step()
         updates[f"ensemble step only ({name})"] = dyn_step
     if not args.skip_lerobot:
         from lerobot_sac import make_lerobot_sac_update

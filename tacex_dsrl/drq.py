@@ -1,8 +1,8 @@
-"""DrQ: SAC whose images are randomly shifted in every update (Kostrikov et al.).
+"""DrQ's image augmentation (Kostrikov et al.) as a batch transform.
 
-The augmentation is DrQ's: pad the image by ``pad`` pixels with edge
-replication and crop back at a random offset, independently per sample and
-independently for s and s'. Everything else is `SACLearner`.
+Pad the image by ``pad`` pixels with edge replication and crop back at a
+random offset, independently per sample and independently for s and s'.
+`tacex_dsrl.learner.DrQLearner` is SAC with this transform in its update.
 """
 
 from __future__ import annotations
@@ -10,9 +10,7 @@ from __future__ import annotations
 import torch
 from torch.nn import functional as F
 
-from tacex_dsrl.config import LearnerConfig
-from tacex_dsrl.learner import SACLearner
-from tacex_dsrl.types import Batch, Observation, ObservationSpec
+from tacex_dsrl.types import Batch, Observation
 
 
 def random_shift(images: torch.Tensor, pad: int = 4, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -37,29 +35,17 @@ def random_shift(images: torch.Tensor, pad: int = 4, generator: torch.Generator 
     return out.round().to(images.dtype)
 
 
-class DrQLearner(SACLearner):
-    """SAC with DrQ's random-shift image augmentation.
+def shift_batch(batch: Batch, pad: int = 4) -> Batch:
+    """DrQ's batch transform: s and s' images randomly shifted, independently; a batch without images unchanged.
 
     Args:
-        spec: Observation modalities and shapes (needs an image).
-        action_dim: Size of the action.
-        cfg: Learner configuration (default: paper sizes).
-        device: Torch device.
-        pad: Shift range in pixels (DrQ: 4 at 84 px).
+        batch: A minibatch.
+        pad: Maximum shift in pixels.
     """
+    if batch.obs.image is None:
+        return batch
 
-    kind = "drq"
+    def aug(obs: Observation) -> Observation:
+        return obs._replace(image=random_shift(obs.image, pad))
 
-    def __init__(self, spec: ObservationSpec, action_dim: int, cfg: LearnerConfig | None = None,
-                 device: str | torch.device = "cpu", pad: int = 4) -> None:
-        if spec.image_shape is None:
-            raise ValueError("DrQ augments images; build it with an ObservationSpec that has image_shape")
-        super().__init__(spec, action_dim, cfg or LearnerConfig(), device)
-        self.pad = pad
-
-    def augment(self, batch: Batch) -> Batch:
-        """The batch with s and s' images randomly shifted, independently."""
-        def aug(obs: Observation) -> Observation:
-            return obs._replace(image=random_shift(obs.image, self.pad))
-
-        return batch._replace(obs=aug(batch.obs), next_obs=aug(batch.next_obs))
+    return batch._replace(obs=aug(batch.obs), next_obs=aug(batch.next_obs))

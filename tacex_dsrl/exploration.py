@@ -188,6 +188,30 @@ def run_exploration(env, learner: SACLearner | None, buffer: ReplayBuffer, steps
     return read_log(buffer, prog.info, prog.history, prog.grad_steps, prog.seconds)
 
 
+def mixed_behaviour(scripted: Callable[[dict, bool], np.ndarray], every: int, action_dim: int,
+                    seed: int = 0) -> Callable[[dict, bool], np.ndarray]:
+    """A behaviour for `run_exploration`: ``scripted`` in one episode of every ``every``, uniform random otherwise.
+
+    Tests and benchmarks use it to make contact data at a chosen rate (a
+    scripted grasp now and then among random free-space moves).
+
+    Args:
+        scripted: (obs, episode_start) -> action, e.g. a scripted grasp.
+        every: Episode period of the scripted episodes (the first episode is scripted).
+        action_dim: Size of the random actions.
+        seed: Seed of the random actions.
+    """
+    rng, episode = np.random.default_rng(seed), [-1]
+
+    def behaviour(obs: dict, episode_start: bool) -> np.ndarray:
+        episode[0] += bool(episode_start)
+        if episode[0] % every == 0:
+            return scripted(obs, episode_start)
+        return rng.uniform(-1.0, 1.0, action_dim).astype(np.float32)
+
+    return behaviour
+
+
 def read_log(buffer: ReplayBuffer, info: dict | None = None, history: list | None = None, grad_steps: int = 0,
              seconds: float = 0.0) -> ExplorationLog:
     """The ExplorationLog a buffer made by `make_buffer` holds (the filled part, in order)."""

@@ -171,8 +171,7 @@ def uses_images(variant: str) -> bool:
 
 def build_learner(variant: str, spec, action_dim: int, cfg: LearnerConfig):
     """The learner of a variant: MaxInfoSAC with its weights, DrQ, or None for random."""
-    from tacex_dsrl.drq import DrQLearner
-    from tacex_dsrl.learner import MaxInfoSACLearner
+    from tacex_dsrl.learner import DrQLearner, MaxInfoSACLearner
 
     if variant == "random":
         return None

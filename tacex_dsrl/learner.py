@@ -24,9 +24,10 @@ from tacex_dsrl import losses
 from tacex_dsrl.checkpoint import load_tensors, optimizer_from_flat, optimizer_to_flat, save_tensors
 from tacex_dsrl.config import LearnerConfig, from_dict, to_dict
 from tacex_dsrl.curiosity import Curiosity, summed_taxels  # noqa: F401  (summed_taxels is public here too)
+from tacex_dsrl.drq import shift_batch
 from tacex_dsrl.networks import Actor, DoubleCritic, Encoder, concat_features
 from tacex_dsrl.types import Batch, Observation, ObservationSpec
-from tacex_dsrl.weights import ModalityWeights
+from tacex_dsrl.weights import ModalityWeights, parse_weights
 
 
 @torch.no_grad()
@@ -259,7 +260,31 @@ class SummedTaxelMaxInfoSACLearner(MaxInfoSACLearner):
     tactile_target = "summed"
 
 
-LEARNERS = {cls.kind: cls for cls in (SACLearner, MaxInfoSACLearner, SummedTaxelMaxInfoSACLearner)}
+class DrQLearner(SACLearner):
+    """SAC with DrQ's random-shift image augmentation (`tacex_dsrl.drq.shift_batch`).
+
+    Args:
+        spec: Observation modalities and shapes (needs an image).
+        action_dim: Size of the action.
+        cfg: Learner configuration (default: paper sizes).
+        device: Torch device.
+        pad: Shift range in pixels (DrQ: 4 at 84 px).
+    """
+
+    kind = "drq"
+
+    def __init__(self, spec: ObservationSpec, action_dim: int, cfg: LearnerConfig | None = None,
+                 device: str | torch.device = "cpu", pad: int = 4) -> None:
+        if spec.image_shape is None:
+            raise ValueError("DrQ augments images; build it with an ObservationSpec that has image_shape")
+        super().__init__(spec, action_dim, cfg or LearnerConfig(), device)
+        self.pad = pad
+
+    def augment(self, batch: Batch) -> Batch:
+        return shift_batch(batch, self.pad)
+
+
+LEARNERS = {cls.kind: cls for cls in (SACLearner, MaxInfoSACLearner, SummedTaxelMaxInfoSACLearner, DrQLearner)}
 
 
 def load_learner(path: str | Path, device: str | torch.device = "cpu") -> SACLearner:
@@ -269,16 +294,10 @@ def load_learner(path: str | Path, device: str | torch.device = "cpu") -> SACLea
         path: A file written by ``SACLearner.save``.
         device: Torch device.
     """
-    from tacex_dsrl.weights import parse_weights
-
     _, meta = load_tensors(path)
     desc = meta["learner"]
     spec = ObservationSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in desc["spec"].items()})
     cfg = from_dict(LearnerConfig, desc["config"])
-    if desc["kind"] == "drq":  # drq.py imports this module, so it registers lazily
-        from tacex_dsrl.drq import DrQLearner
-
-        LEARNERS.setdefault("drq", DrQLearner)
     if desc["kind"] not in LEARNERS:
         raise ValueError(f"checkpoint {path} holds an unknown learner kind {desc['kind']!r}; known: {sorted(LEARNERS)}")
     cls = LEARNERS[desc["kind"]]

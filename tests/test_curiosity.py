@@ -16,7 +16,8 @@ pytest.importorskip("mujoco")
 
 import tasks  # noqa: E402
 from tacex_dsrl.config import DynamicsConfig, EncoderConfig, LearnerConfig, SACConfig, TrainConfig  # noqa: E402
-from tacex_dsrl.exploration import contact_diagnostics, make_buffer, run_exploration, spec_of  # noqa: E402
+from tacex_dsrl.exploration import (  # noqa: E402
+    contact_diagnostics, make_buffer, mixed_behaviour, run_exploration, spec_of)
 from tacex_dsrl.learner import MaxInfoSACLearner  # noqa: E402
 from tacex_dsrl.weights import parse_weights  # noqa: E402
 from tasks.explore.scripted import ScriptedGrasp  # noqa: E402
@@ -39,12 +40,7 @@ def pairwise_auc(high: torch.Tensor, low: torch.Tensor) -> float:
 def mixed_buffer():
     """One scripted grasp every 20 episodes, uniform random moves in the others (2.4% pad contact, as exploring)."""
     env = tasks.make_env("explore/single", images=False, max_episode_steps=ScriptedGrasp.LENGTH, seed=0)
-    grasp, rng, episode = ScriptedGrasp(env), np.random.default_rng(0), [-1]
-
-    def behaviour(obs, start):
-        episode[0] += start
-        return grasp(obs, start) if episode[0] % GRASP_EVERY == 0 else rng.uniform(-1, 1, 4)
-
+    behaviour = mixed_behaviour(ScriptedGrasp(env), GRASP_EVERY, 4, seed=0)
     spec = spec_of(env.observation_space, ("tactile", "state"))
     steps = EPISODES * ScriptedGrasp.LENGTH
     buffer = make_buffer(spec, 4, 1, steps)

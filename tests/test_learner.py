@@ -126,7 +126,7 @@ def test_dynamics_model_fits_state_transitions_inside_the_learner():
 
 
 def test_load_learner_rebuilds_a_drq_checkpoint(tmp_path):
-    from tacex_dsrl.drq import DrQLearner
+    from tacex_dsrl.learner import DrQLearner
 
     learner = DrQLearner(SPEC, 3, SMALL)
     learner.save(tmp_path / "drq.safetensors")
