@@ -10,6 +10,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from tacex_dsrl.errors import UserError
+
 
 @dataclass(frozen=True)
 class EncoderConfig:
@@ -94,9 +96,9 @@ class DynamicsConfig:
             auto-tuned (the paper's DSRL-TacEx); ``"intrinsic"``: the
             z-scored information gain is added to the SAC reward, no lambda
             (the authors' reward-free explorer).
-        aggregation: ``"log_ratio"``: per modality the mean over dimensions of
-            log(1 + (sigma_d / aleatoric_std)^2) (the authors' code);
-            ``"norm"``: eq. (4)'s ||sigma^k||.
+        aggregation: ``"norm"``: eq. (4)'s ||sigma^k||; ``"log_ratio"``: per
+            modality the mean over dimensions of log(1 + (sigma_d / aleatoric_std)^2)
+            (the authors' code).
         aleatoric_std: sigma_al of the log-ratio, in standardized target units
             (authors' code: 1e-3).
         targets: ``"frozen"``: the ensemble reads and predicts features of a
@@ -115,7 +117,10 @@ class DynamicsConfig:
     lambda_lr: float = 3e-4
     init_lambda: float = 1.0
     bonus: str = "maxinfo"
-    aggregation: str = "log_ratio"  # chosen by measurement: tests/test_curiosity.py, see README
+    # By measurement (README, experiments/results/README.md): on the cheap exploration problem "norm"
+    # reached 17.8% pad contact in the last 20% of 4000 steps against 8.7% for "log_ratio" (3 seeds), and
+    # it separated contact from free space at least as well (benchmarks/gain_separation.py).
+    aggregation: str = "norm"
     aleatoric_std: float = 1e-3
     targets: str = "frozen"
     std_floor: float = 1e-2
@@ -123,11 +128,11 @@ class DynamicsConfig:
     def __post_init__(self) -> None:
         for name, accepted in (("bonus", BONUS_MODES), ("aggregation", AGGREGATIONS), ("targets", TARGET_FEATURES)):
             if getattr(self, name) not in accepted:
-                raise ValueError(f"dynamics {name} {getattr(self, name)!r} is not one of {', '.join(accepted)}")
+                raise UserError(f"dynamics {name} {getattr(self, name)!r} is not one of {', '.join(accepted)}")
         if self.num_members < 2:
-            raise ValueError(f"an ensemble needs at least 2 members to disagree, got num_members={self.num_members}")
+            raise UserError(f"an ensemble needs at least 2 members to disagree, got num_members={self.num_members}")
         if self.aleatoric_std <= 0 or self.std_floor <= 0:
-            raise ValueError(f"aleatoric_std and std_floor must be positive, got {self.aleatoric_std}, {self.std_floor}")
+            raise UserError(f"aleatoric_std and std_floor must be positive, got {self.aleatoric_std}, {self.std_floor}")
 
 
 @dataclass(frozen=True)

@@ -33,6 +33,7 @@ import torch
 
 from tacex_dsrl.checkpoint import atomic_write
 from tacex_dsrl.config import TrainConfig
+from tacex_dsrl.errors import UserError
 from tacex_dsrl.learner import SACLearner
 from tacex_dsrl.replay import ReplayBuffer
 from tacex_dsrl.types import Observation, ObservationSpec
@@ -243,7 +244,7 @@ def _restore(root: Path, env, learner: SACLearner | None, buffer: ReplayBuffer, 
     state = json.loads((root / "state.json").read_text())
     restored = ReplayBuffer.load(root / "buffer.safetensors")
     if restored.spec != buffer.spec or restored.capacity != buffer.capacity or restored.extras != buffer.extras:
-        raise ValueError(f"the checkpoint in {root} was written by a run with another buffer "
+        raise UserError(f"the checkpoint in {root} was written by a run with another buffer "
                          f"({restored.spec}, capacity {restored.capacity}); resume with the same settings or start afresh")
     buffer.__dict__.update(restored.__dict__)
     if learner is not None:

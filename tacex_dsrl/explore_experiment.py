@@ -30,6 +30,7 @@ import torch
 
 from tacex_dsrl import metrics
 from tacex_dsrl.config import DynamicsConfig, EncoderConfig, LearnerConfig, SACConfig, TrainConfig, to_dict
+from tacex_dsrl.errors import UserError
 from tacex_dsrl.exploration import contact_diagnostics, evaluate_policy, make_buffer, run_exploration, spec_of
 from tacex_dsrl.offline import FrozenBuffer, relabel, train_offline
 from tacex_dsrl.replay import ReplayBuffer
@@ -49,13 +50,15 @@ def cpu_learner_config() -> LearnerConfig:
     actor/critic MLPs (128, 128), dynamics members (128, 128), batch 128,
     UTD 1, warm-up 2000 steps (the authors': 10k), discount 0.99 per 50 ms
     step (the paper's 0.999 is per LIBERO env step of DSRL chunks). DrQ
-    trains its own encoder of CNN channels (8, 8) and latents 32.
+    trains its own encoder of CNN channels (8, 8) and latents 32. The gain is
+    the authors' log-ratio (the library default is the norm, by measurement
+    on the short problem): this preset reproduces their explorer.
     """
     return LearnerConfig(
         encoder=EncoderConfig(cnn_channels=(8, 8), visual_latent_dim=32, tactile_hidden=(64,), tactile_latent_dim=32,
                               frozen=True),
         sac=SACConfig(hidden=(128, 128), actor_lr=3e-4),
-        dynamics=DynamicsConfig(hidden=(128, 128), bonus="intrinsic"),
+        dynamics=DynamicsConfig(hidden=(128, 128), bonus="intrinsic", aggregation="log_ratio"),
         train=TrainConfig(batch_size=128, discount=0.99, utd=1, warmup_steps=2000, query_frequency=1),
     )
 
@@ -64,7 +67,7 @@ def paper_learner_config() -> LearnerConfig:
     """The paper's and authors' sizes (a GPU job): paper encoders and MLPs, batch 256, 10k warm-up, UTD 1."""
     return LearnerConfig(
         encoder=EncoderConfig(frozen=True),
-        dynamics=DynamicsConfig(bonus="intrinsic"),
+        dynamics=DynamicsConfig(bonus="intrinsic", aggregation="log_ratio"),
         train=TrainConfig(batch_size=256, discount=0.99, utd=1, warmup_steps=10_000, query_frequency=1),
     )
 
@@ -114,9 +117,9 @@ class ExperimentConfig:
         check_variants(self.variants)
         for name in ("steps", "episode_steps", "curve_window", "eval_every", "eval_episodes"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+                raise UserError(f"{name} must be positive, got {getattr(self, name)}")
         if self.offline_updates < 0 or self.checkpoint_every < 0:
-            raise ValueError("offline_updates and checkpoint_every must be non-negative")
+            raise UserError("offline_updates and checkpoint_every must be non-negative")
 
 
 def check_variants(variants) -> tuple[str, ...]:
@@ -127,7 +130,7 @@ def check_variants(variants) -> tuple[str, ...]:
     """
     bad = [v for v in variants if v not in VARIANTS]
     if bad:
-        raise ValueError(f"unknown variant(s) {bad}; accepted: {', '.join(VARIANTS)}")
+        raise UserError(f"unknown variant(s) {bad}; accepted: {', '.join(VARIANTS)}")
     return tuple(variants)
 
 

@@ -25,6 +25,7 @@ from tacex_dsrl.checkpoint import load_tensors, optimizer_from_flat, optimizer_t
 from tacex_dsrl.config import LearnerConfig, from_dict, to_dict
 from tacex_dsrl.curiosity import Curiosity, summed_taxels  # noqa: F401  (summed_taxels is public here too)
 from tacex_dsrl.drq import shift_batch
+from tacex_dsrl.errors import UserError
 from tacex_dsrl.networks import Actor, DoubleCritic, Encoder, concat_features
 from tacex_dsrl.types import Batch, Observation, ObservationSpec
 from tacex_dsrl.weights import ModalityWeights, parse_weights
@@ -180,7 +181,7 @@ class SACLearner(nn.Module):
         theirs, ours = meta.get("learner", {}), self.describe()
         for key in sorted(set(ours) - {"num_updates"}):
             if json.dumps(theirs.get(key), sort_keys=True) != json.dumps(ours[key], sort_keys=True):
-                raise ValueError(f"checkpoint {path} has a different {key} than this learner "
+                raise UserError(f"checkpoint {path} has a different {key} than this learner "
                                  f"({theirs.get(key)!r} vs {ours[key]!r}); load it into a learner built with the same settings")
         self.load_state_dict({k[len("model/"):]: v for k, v in tensors.items() if k.startswith("model/")})
         for name, opt in self.optimizers().items():
@@ -299,7 +300,7 @@ def load_learner(path: str | Path, device: str | torch.device = "cpu") -> SACLea
     spec = ObservationSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in desc["spec"].items()})
     cfg = from_dict(LearnerConfig, desc["config"])
     if desc["kind"] not in LEARNERS:
-        raise ValueError(f"checkpoint {path} holds an unknown learner kind {desc['kind']!r}; known: {sorted(LEARNERS)}")
+        raise UserError(f"checkpoint {path} holds an unknown learner kind {desc['kind']!r}; known: {sorted(LEARNERS)}")
     cls = LEARNERS[desc["kind"]]
     if "weights" in desc:
         learner = cls(spec, desc["action_dim"], parse_weights(desc["weights"]), cfg, device)

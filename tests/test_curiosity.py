@@ -76,10 +76,10 @@ def tactile_learner(mixed_buffer):
 def test_tactile_disagreement_at_contact_is_at_least_3x_that_in_free_space(mixed_buffer, tactile_learner):
     diag = contact_diagnostics(tactile_learner, mixed_buffer, n=512)
     tactile = diag["modalities"]["tactile"]
-    # measured (seeds 0, 1 of this data, 400-600 updates): sigma ratio 3.3-4.1, gain 6.8-7.8 vs 4.6-5.7;
+    # measured (seeds 0, 1 of this data, 400-600 updates): sigma ratio 3.3-4.1;
     # 17x in a real 4000-step exploration run, where contacts are rarer and more varied
     assert tactile["sigma_contact"] >= 3 * tactile["sigma_free"], tactile
-    assert tactile["gain_contact"] > tactile["gain_free"] + 1.0, tactile
+    assert tactile["gain_contact"] == pytest.approx(tactile["sigma_contact"])  # the default gain is ||sigma^k||
 
 
 @pytest.mark.parametrize("aggregation", ["log_ratio", "norm"])
@@ -167,6 +167,7 @@ def _explore(weights: str | None, seed: int, steps: int = 4000):
 
 @pytest.mark.slow
 def test_tactile_curiosity_learns_to_make_pad_contact_more_often_than_random_actions(one_torch_thread):
-    # measured: seed 0 9.6% vs 3.9%, seed 1 6.9% vs 2.6% pad contact over the last 800 of 4000 steps
+    # measured, pad contact over the last 800 of 4000 steps: seed 0 18.8% vs 3.9%, seed 1 10.4% vs 2.6%
+    # (with aggregation="log_ratio": 9.6% and 6.9%)
     tactile, random = _explore("0,1,0", seed=0), _explore(None, seed=0)
     assert tactile > 1.5 * random, (tactile, random)
