@@ -25,6 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", action="store_true",
                         help="continue: skip finished runs, resume stopped ones from their checkpoint")
     parser.add_argument("--overwrite", action="store_true", help="replace runs that already exist")
+    parser.add_argument("--summary-only", action="store_true",
+                        help="run nothing: write the table, summary and plots of the finished runs under --out")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from tasks.explore.env import pick_place_reward
 
     cfg, root = experiment_config(args)
-    todo = [(sc, v, s) for sc in cfg.scenes for v in cfg.variants for s in cfg.seeds]
+    todo = [] if args.summary_only else [(sc, v, s) for sc in cfg.scenes for v in cfg.variants for s in cfg.seeds]
     for scene, variant, seed in todo:
         out = ex.run_dir(root, scene, variant, seed)
         if out.exists() and any(out.iterdir()) and not args.resume:

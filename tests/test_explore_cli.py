@@ -32,3 +32,9 @@ def test_explore_refuses_to_overwrite_an_existing_run(capsys, tmp_path):
     assert main(["explore", "--out", str(tmp_path), "--variants", "0,1,0", "--seeds", "0"]) == 2
     assert "pass --resume to continue it or --overwrite" in capsys.readouterr().err
     assert (out / "explore.json").read_text() == "{}", "nothing saved was lost"
+
+
+def test_summary_only_runs_nothing_and_writes_the_table_of_what_exists(capsys, tmp_path):
+    assert main(["explore", "--preset", "cpu", "--out", str(tmp_path), "--summary-only"]) == 0
+    assert not (tmp_path / "single").exists(), "no run was started"
+    assert (tmp_path / "single_table.md").exists() and (tmp_path / "multi_summary.json").exists()
