@@ -117,3 +117,14 @@ def test_no_episode_starts_with_the_hand_touching_an_object(scene):
         assert not info["touched"].any(), f"reset seed {seed} put the hand on an object"
         _, _, _, _, info = env.step(np.zeros(4, np.float32))
         assert not info["touched"].any()
+
+
+@pytest.mark.render
+def test_a_script_that_renders_and_exits_without_close_prints_no_traceback():
+    import subprocess
+    import sys
+
+    code = "import tasks; env = tasks.make_env('explore/single'); env.reset(seed=0); env.step(env.action_space.sample())"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stderr and "Exception ignored" not in done.stderr, done.stderr

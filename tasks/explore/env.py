@@ -37,7 +37,9 @@ and never terminate.
 
 from __future__ import annotations
 
+import atexit
 import os
+import weakref
 from typing import Any
 
 import gymnasium as gym
@@ -57,6 +59,16 @@ JITTER = 0.02
 START_CLEARANCE = 0.02  # metres between the tallest object's top and the lowest hand start
 IMAGE_SIZE = 64
 _LEFT_BODIES = ("gripper0_leftfinger", "gripper0_finger_joint1_tip")
+_RENDERING: weakref.WeakSet = weakref.WeakSet()  # envs holding a renderer, closed at exit
+
+
+def _close_renderers() -> None:
+    # An EGL renderer left to the garbage collector at interpreter exit prints an "Exception
+    # ignored" traceback (its module globals are already gone); close them while they still work.
+    # Registered after the first renderer exists, so that it runs before mujoco.egl's own exit
+    # handler terminates the display (atexit runs handlers last-in, first-out).
+    for env in list(_RENDERING):
+        env.close()
 _RIGHT_BODIES = ("gripper0_rightfinger", "gripper0_finger_joint2_tip")
 
 
@@ -248,6 +260,10 @@ class ExploreEnv(gym.Env):
         if self._renderer is None:
             os.environ.setdefault("MUJOCO_GL", "egl")
             self._renderer = mujoco.Renderer(self.model, IMAGE_SIZE, IMAGE_SIZE)
+            if not _RENDERING:
+                atexit.unregister(_close_renderers)
+                atexit.register(_close_renderers)
+            _RENDERING.add(self)
             self._scene_option = mujoco.MjvOption()
             self._scene_option.geomgroup[:] = [int(g in (1, 2)) for g in range(len(self._scene_option.geomgroup))]
             self._scene_option.sitegroup[:] = 0
@@ -261,3 +277,4 @@ class ExploreEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+        _RENDERING.discard(self)
