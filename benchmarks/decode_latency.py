@@ -11,7 +11,7 @@ same process, interleaved round by round so drift hits both alike:
 The overhead ratio is median(decode) / median(baseline) - 1 (also printed
 for the minima, which a CPU shared with other jobs disturbs least); the goal
 is at most 2%. The model is a random π0 built here with shrunk sizes (see
-``tests/policy_fixtures.py``; no Hub download), or ``--policy DIR`` for a
+``policies/tiny.py``; no Hub download), or ``--policy DIR`` for a
 real checkpoint.
 
     python benchmarks/decode_latency.py                 # π0, width 256 / depth 2, 224 px, 10 steps
@@ -23,17 +23,14 @@ from __future__ import annotations
 import argparse
 import contextlib
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the π0-building fixture
-
-import policy_fixtures as pf  # noqa: E402
-from policies.vla import load_decoder  # noqa: E402
+from policies import tiny as pf
+from policies.vla import load_decoder
 
 
 def _timed(fn) -> float:

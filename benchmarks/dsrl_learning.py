@@ -1,6 +1,6 @@
 """Does DSRL-SAC steering raise a frozen imperfect base policy's success rate? Base vs steered.
 
-The task and base policy are ``tests/dsrl_toy.py``: a point must pass a
+The task and base policy are ``policies/toy.py``: a point must pass a
 block on the side whose passage is open (drawn per episode, observed); the
 base policy is a LeRobot DiffusionPolicy (DDIM, 5 steps) cloned from a
 scripted expert that picked a side by coin flip, so with Gaussian noise it
@@ -22,16 +22,13 @@ import argparse
 import dataclasses
 import json
 import math
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the toy task and base policy
-
-import dsrl_toy as toy  # noqa: E402
+from policies import toy
 
 
 def _fmt(r: dict) -> str:

@@ -6,7 +6,7 @@ wall time (everything: decode, physics, rendering on query, updates) and
 gradient steps per second of update time. The ratio is the cost of the
 tactile state + ensemble + bonus.
 
-The small π0 is the test suite's shrunk, random-weight one (no download);
+The small π0 is ``policies.tiny``'s shrunk, random-weight one (no download);
 ``--pi0-width``/``--pi0-depth`` change its Gemma size. Learner sizes are the
 paper's unless ``--batch-size``/``--utd`` are given.
 
@@ -20,10 +20,8 @@ import dataclasses
 import sys
 import tempfile
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
+from policies import tiny as pf
 
 
 class TimedVariant:
@@ -58,7 +56,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default="cpu")
     args = p.parse_args(argv)
 
-    import policy_fixtures as pf
     import tasks
     from policies.dsrl import make_variant
     from policies.evaluation import decoder_image_size
@@ -93,5 +90,5 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    with __import__("policy_fixtures").shrunk_pi0():
+    with pf.shrunk_pi0():
         sys.exit(main())

@@ -1,4 +1,9 @@
-"""Small LeRobot policies built locally at test time (nothing is downloaded).
+"""Tiny LeRobot policies built locally for tests and benchmarks (nothing is downloaded).
+
+It lives in the package, not in ``tests/``, because the benchmarks build the
+same shrunk π0 as the tests; as an importable module neither needs to edit
+``sys.path`` to reach it. Importing it loads nothing heavy: LeRobot loads
+when a policy is built or loaded.
 
 The policies are saved with LeRobot's ``save_pretrained`` (config.json,
 model.safetensors, and the pre/post-processor JSON + safetensors) into a
@@ -225,20 +230,23 @@ def libero_observation(image_size: int = 32, seed: int = 0) -> dict[str, np.ndar
 
 
 _BUILT: dict[str, Path] = {}
-_ROOT = tempfile.TemporaryDirectory(prefix="tacex-policies-")  # removed when the process exits
+_ROOT: list[tempfile.TemporaryDirectory] = []  # made on first use, removed when the process exits
 
 
 def checkpoint(kind: str) -> Path:
     """Builds (once per process) and returns a small saved policy directory.
 
     Test modules share these through plain session fixtures; memoizing here
-    keeps two modules from building the same model twice.
+    keeps two modules from building the same model twice. They live in a
+    temporary directory that is removed when the process exits.
 
     Args:
         kind: ``"pi0"``, ``"diffusion"`` (DDIM) or ``"diffusion-ddpm"``.
     """
     if kind not in _BUILT:
-        root = Path(_ROOT.name)
+        if not _ROOT:
+            _ROOT.append(tempfile.TemporaryDirectory(prefix="tacex-policies-"))
+        root = Path(_ROOT[0].name)
         if kind == "pi0":
             tok = save_tiny_tokenizer(root / "tokenizer")
             _BUILT[kind] = build_tiny_pi0(root / "pi0", tok)
@@ -247,12 +255,12 @@ def checkpoint(kind: str) -> Path:
         elif kind == "diffusion-ddpm":
             _BUILT[kind] = build_tiny_diffusion(root / "diffusion-ddpm", "DDPM")
         else:
-            raise ValueError(f"unknown test checkpoint {kind!r}")
+            raise ValueError(f"unknown tiny checkpoint {kind!r}; known: 'pi0', 'diffusion', 'diffusion-ddpm'")
     return _BUILT[kind]
 
 
 def load_tiny(kind: str, **kwargs):
-    """Loads a test checkpoint through ``policies.vla.load_decoder`` (π0 under :func:`shrunk_pi0`)."""
+    """Loads a tiny checkpoint through ``policies.vla.load_decoder`` (π0 under :func:`shrunk_pi0`)."""
     from policies.vla import load_decoder
 
     with shrunk_pi0() if kind == "pi0" else contextlib.nullcontext():

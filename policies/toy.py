@@ -1,4 +1,11 @@
-"""A cheap two-passage task and a frozen LeRobot Diffusion (DDIM) policy for DSRL learning checks.
+"""A toy steering problem: a cheap two-passage task and a frozen LeRobot Diffusion (DDIM) policy.
+
+It answers "does DSRL steering raise a frozen, imperfect base policy's success
+rate?" in minutes on a CPU, for a learning test and ``benchmarks/dsrl_learning.py``.
+It sits in ``policies/`` and not in ``tasks/`` because beside the env it holds
+a base policy, its decoder and DSRL variants (tasks know nothing of learning),
+and in the package rather than ``tests/`` so the benchmark imports it like
+any module instead of editing ``sys.path``.
 
 The task: a point starts below a square block in [-1, 1]^2 and must reach a
 goal disc above it, around the block on the left or on the right. One of the

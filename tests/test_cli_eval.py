@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-import policy_fixtures as pf
 from cli.main import main
+from policies import tiny as pf
 from policies.evaluation import EvalConfig, evaluate, success_stderr
 from policies.noise import NoiseSpace
 from policies.steering_head import SteeringHead

@@ -1,6 +1,6 @@
 """DSRL-SAC learns: steering a frozen, imperfect LeRobot Diffusion (DDIM) policy raises its success rate.
 
-The task and base policy are in ``dsrl_toy`` (two passages around a block,
+The task and base policy are in ``policies.toy`` (two passages around a block,
 one closed per episode; a behaviour-cloned policy that picks a passage by its
 initial noise). Figures over several seeds: ``benchmarks/dsrl_learning.py``.
 """
@@ -8,7 +8,7 @@ initial noise). Figures over several seeds: ``benchmarks/dsrl_learning.py``.
 import numpy as np
 import pytest
 
-import dsrl_toy as toy
+from policies import toy
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 import torch
 
-import policy_fixtures as pf
 from cli.main import main
+from policies import tiny as pf
 from policies.dsrl import VARIANTS, make_variant
 from tacex_dsrl.checkpoint import load_tensors
 from tacex_dsrl.config import DynamicsConfig, EncoderConfig, LearnerConfig, SACConfig, TrainConfig
@@ -26,7 +26,7 @@ SMALL = LearnerConfig(
     dynamics=DynamicsConfig(num_members=3, hidden=(32,)), train=TrainConfig(batch_size=16, utd=2, warmup_steps=20),
 )
 # runs the CLI in a fresh process with the small π0's sizes patched in, as the tests' own process does
-CLI = ("import sys; sys.path.insert(0, 'tests'); import policy_fixtures as pf; from cli.main import main; "
+CLI = ("import sys; from policies import tiny as pf; from cli.main import main; "
        "ctx = pf.shrunk_pi0(); ctx.__enter__(); sys.exit(main(sys.argv[1:]))")
 
 

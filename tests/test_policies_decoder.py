@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-import policy_fixtures as pf
+from policies import tiny as pf
 from policies.noise import NoiseSpace
 from policies.vla import VLADecoder, default_camera_map, load_decoder
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-import policy_fixtures as pf
+from policies import tiny as pf
 from policies.noise import NoiseSpace
 from policies.steering_head import HeadInfo, SteeringHead
 from tacex_dsrl.config import EncoderConfig, SACConfig
