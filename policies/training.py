@@ -7,8 +7,9 @@ config) before anything is written, loads the frozen VLA and the task, runs
 * ``config.json``: the resolved configuration;
 * ``metrics.jsonl``: evaluation (success rate against env steps) and episode records;
 * ``tensorboard/``: TensorBoard events;
-* ``checkpoints/``: the latest checkpoint (safetensors: networks, optimizers,
-  alpha/lambda, replay buffer, RNG states; JSON counters), ``latest.json`` pointing at it;
+* ``checkpoints/``: the latest and the previous checkpoint (safetensors: networks,
+  optimizers, alpha/lambda, replay buffer, RNG states; JSON counters and each file's
+  size and SHA-256), ``latest.json`` pointing at the latest;
 * ``steering_head/``: the final steering head in the Hub-ready format;
 * ``summary.json``: final return, normalized AUC, final success rate.
 """
@@ -22,9 +23,9 @@ from pathlib import Path
 from typing import Any
 
 from policies.dsrl import make_variant
-from tacex_dsrl.checkpoint import atomic_write, latest_checkpoint, read_metadata
+from tacex_dsrl.checkpoint import atomic_write
 from tacex_dsrl.config import LearnerConfig, to_dict
-from tacex_dsrl.dsrl import DSRLConfig, run_summary, train_dsrl
+from tacex_dsrl.dsrl import DSRLConfig, RunDir, run_summary, train_dsrl
 from tacex_dsrl.errors import UserError, user_input
 from tacex_dsrl.weights import parse_weights
 
@@ -103,11 +104,9 @@ def check_run_dir(out: Path, config: dict[str, Any], resume: bool) -> None:
     if diffs:
         raise UserError(f"--resume {str(out)!r} was written with another config (differs in {', '.join(diffs[:4])}); "
                          "resume with the same options or start a new --out")
-    checkpoint = latest_checkpoint(out / "checkpoints")
-    if checkpoint is None:
+    # a corrupted checkpoint is refused now, not after the VLA has loaded (train_dsrl warns of any fallback)
+    if RunDir(out).resume_point(warn=False) is None:
         raise UserError(f"--resume {str(out)!r} has no checkpoint yet; start it again without --resume in a new --out")
-    for path in sorted(checkpoint.glob("*.safetensors")):
-        read_metadata(path)  # a file cut short is refused now, not after the VLA has loaded
 
 
 def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:

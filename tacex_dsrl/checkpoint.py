@@ -6,6 +6,7 @@ a JSON description of their param groups.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -114,6 +115,50 @@ def latest_checkpoint(checkpoints: str | Path) -> Path | None:
         raise UserError(f"{pointer} points at {name!r}, which is not a checkpoint directory inside {checkpoints}; "
                         "it must name one of them, e.g. \"step_000000080\"")
     return target
+
+
+def file_digest(path: str | Path) -> dict[str, Any]:
+    """A file's size and SHA-256, as a checkpoint's manifest records them.
+
+    Args:
+        path: The file.
+
+    Returns:
+        ``{"size": bytes, "sha256": hex digest}``.
+    """
+    with open(path, "rb") as f:
+        digest = hashlib.file_digest(f, "sha256").hexdigest()
+    return {"size": Path(path).stat().st_size, "sha256": digest}
+
+
+def manifest(directory: str | Path, names: list[str] | tuple[str, ...]) -> dict[str, dict[str, Any]]:
+    """``file_digest`` of each named file of ``directory``.
+
+    Args:
+        directory: A checkpoint directory.
+        names: File names inside it.
+    """
+    return {name: file_digest(Path(directory) / name) for name in names}
+
+
+def manifest_problem(directory: str | Path, recorded: dict[str, dict[str, Any]]) -> str | None:
+    """What is wrong with ``directory``'s files against a ``manifest``, or None if every file matches.
+
+    Args:
+        directory: A checkpoint directory.
+        recorded: What ``manifest`` returned when the files were written.
+    """
+    directory = Path(directory)
+    for name, want in sorted(recorded.items()):
+        path = directory / name
+        if not path.is_file():
+            return f"{path} is missing"
+        size = path.stat().st_size
+        if size != want["size"]:
+            return f"{path} has {size} bytes where {want['size']} were written"
+        if file_digest(path)["sha256"] != want["sha256"]:
+            return f"{path} does not have the SHA-256 recorded when it was written (it was changed or corrupted)"
+    return None
 
 
 def optimizer_to_flat(prefix: str, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:

@@ -29,6 +29,7 @@ import json
 import math
 import shutil
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -36,13 +37,19 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from tacex_dsrl.checkpoint import atomic_write, load_tensors, save_tensors
+from tacex_dsrl.checkpoint import (
+    atomic_write, latest_checkpoint, load_tensors, manifest, manifest_problem, read_metadata, save_tensors,
+)
 from tacex_dsrl.config import LearnerConfig
+from tacex_dsrl.errors import UserError
 from tacex_dsrl.learner import SACLearner
 from tacex_dsrl.networks import resize_uint8
 from tacex_dsrl.replay import ReplayBuffer, chunk_return
 from tacex_dsrl.summary import final_return, normalized_auc, success_stderr
 from tacex_dsrl.types import Batch, Observation, ObservationSpec
+
+
+CHECKPOINT_FILES = ("learner.safetensors", "replay.safetensors", "rng.safetensors")
 
 
 class TrainingDiverged(RuntimeError):
@@ -228,11 +235,44 @@ class RunDir:
         self.metrics = self.path / "metrics.jsonl"
 
     def latest(self) -> Path | None:
-        """The newest complete checkpoint directory, if any."""
-        pointer = self.ckpts / "latest.json"
-        if not pointer.is_file():
+        """The checkpoint directory ``latest.json`` names (the newest complete one), if there is a pointer.
+
+        Raises:
+            UserError: ``latest.json`` is malformed or names anything but a directory inside ``checkpoints/``.
+        """
+        return latest_checkpoint(self.ckpts)
+
+    def complete(self) -> list[Path]:
+        """Checkpoint directories whose ``state.json`` (written last) exists, newest first."""
+        if not self.ckpts.is_dir():
+            return []
+        return sorted((p for p in self.ckpts.glob("step_*") if (p / "state.json").is_file()), reverse=True)
+
+    def resume_point(self, warn: bool = True) -> Path | None:
+        """The newest checkpoint whose files match the sizes and SHA-256s its ``state.json`` records.
+
+        Tries the one ``latest.json`` names, then the older complete ones, newest first.
+
+        Args:
+            warn: Warn (``RuntimeWarning``, one line) when a newer checkpoint fails its check and an older one is used.
+
+        Raises:
+            UserError: A pointer exists but no checkpoint passes its check, or the pointer is bad.
+        """
+        latest = self.latest()
+        if latest is None:
             return None
-        return self.ckpts / json.loads(pointer.read_text())["checkpoint"]
+        problems = []
+        for ckpt in [latest, *(p for p in self.complete() if p.name < latest.name)]:
+            problem = checkpoint_problem(ckpt)
+            if problem is None:
+                if problems and warn:
+                    warnings.warn(f"{'; '.join(problems)}; resuming from the older checkpoint {ckpt} instead",
+                                  RuntimeWarning, stacklevel=2)
+                return ckpt
+            problems.append(problem)
+        raise UserError(f"no checkpoint in {self.ckpts} can be resumed ({'; '.join(problems)}); "
+                        "restore one of them or start a new run")
 
     def log(self, record: dict) -> None:
         """Appends one JSON line to metrics.jsonl."""
@@ -247,10 +287,36 @@ class RunDir:
         atomic_write(self.metrics, lambda tmp: Path(tmp).write_text("".join(line + "\n" for line in keep)))
 
 
+def checkpoint_problem(ckpt: Path) -> str | None:
+    """Why checkpoint ``ckpt`` cannot be loaded (a file changed, cut short or missing), or None if it can.
+
+    Checks the sizes and SHA-256s its ``state.json`` records; a checkpoint written
+    before they were recorded gets the safetensors completeness check only.
+
+    Args:
+        ckpt: A checkpoint directory.
+    """
+    try:
+        recorded = json.loads((ckpt / "state.json").read_text()).get("files")
+    except (OSError, ValueError, AttributeError):
+        return f"{ckpt / 'state.json'} is missing or not a JSON object"
+    if recorded is not None:
+        return manifest_problem(ckpt, recorded)
+    try:
+        for path in sorted(ckpt.glob("*.safetensors")):
+            read_metadata(path)
+    except UserError as err:
+        return str(err)
+    return None
+
+
 def save_checkpoint(run: RunDir, learner: SACLearner, buffer: ReplayBuffer, state: RunState, rng: np.random.Generator) -> Path:
     """Writes a checkpoint directory, then points ``latest.json`` at it atomically.
 
-    A kill at any moment leaves ``latest.json`` naming a complete checkpoint.
+    ``state.json``, written last, records each file's size and SHA-256. A kill at
+    any moment leaves ``latest.json`` naming a complete checkpoint. The newest
+    older complete checkpoint is kept (``RunDir.resume_point`` falls back to it
+    if a file of the new one is corrupted later); all others are deleted.
 
     Args:
         run: The run directory.
@@ -270,11 +336,13 @@ def save_checkpoint(run: RunDir, learner: SACLearner, buffer: ReplayBuffer, stat
     if torch.cuda.is_available():
         rngs["cuda"] = torch.cuda.get_rng_state()
     save_tensors(target / "rng.safetensors", rngs, {"numpy": rng.bit_generator.state})
-    atomic_write(target / "state.json", lambda tmp: Path(tmp).write_text(json.dumps(dataclasses.asdict(state))))
-    previous = run.latest()
+    record = {**dataclasses.asdict(state), "files": manifest(target, CHECKPOINT_FILES)}
+    atomic_write(target / "state.json", lambda tmp: Path(tmp).write_text(json.dumps(record)))
     atomic_write(run.ckpts / "latest.json", lambda tmp: Path(tmp).write_text(json.dumps({"checkpoint": name})))
-    if previous is not None and previous != target and previous.exists():
-        shutil.rmtree(previous)
+    keep = {name, *[p.name for p in run.complete() if p.name < name][:1]}
+    for old in run.ckpts.glob("step_*"):
+        if old.is_dir() and old.name not in keep:
+            shutil.rmtree(old)
     return target
 
 
@@ -282,7 +350,7 @@ def load_checkpoint(ckpt: Path, learner: SACLearner, rng: np.random.Generator) -
     """Restores learner, RNG streams and counters; returns (buffer, state).
 
     Args:
-        ckpt: A checkpoint directory written by ``save_checkpoint``.
+        ckpt: A checkpoint directory written by ``save_checkpoint`` (``RunDir.resume_point`` picks a verified one).
         learner: A learner built with the run's config.
         rng: The warm-up sampler to restore.
     """
@@ -293,7 +361,9 @@ def load_checkpoint(ckpt: Path, learner: SACLearner, rng: np.random.Generator) -
     if "cuda" in rngs and torch.cuda.is_available():
         torch.cuda.set_rng_state(rngs["cuda"])
     rng.bit_generator.state = meta["numpy"]
-    return buffer, RunState(**json.loads((ckpt / "state.json").read_text()))
+    record = json.loads((ckpt / "state.json").read_text())
+    record.pop("files", None)
+    return buffer, RunState(**record)
 
 
 def check_finite(info: dict[str, float], env_step: int, run: RunDir) -> None:
@@ -318,11 +388,13 @@ def train_dsrl(env, decoder, noise_space, variant: DSRLVariant, learner_cfg: Lea
         learner_cfg: Learner configuration (paper defaults).
         cfg: Run schedule.
         run_dir: Where metrics, TensorBoard events and checkpoints go.
-        resume: Continue from the run directory's latest checkpoint.
+        resume: Continue from the run directory's newest checkpoint that passes its check
+            (a warning names any newer one that fails it).
         progress: Show a progress bar.
 
     Raises:
         TrainingDiverged: A loss became NaN or Inf.
+        UserError: ``resume`` and no checkpoint of the run passes its check.
     """
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
@@ -337,7 +409,7 @@ def train_dsrl(env, decoder, noise_space, variant: DSRLVariant, learner_cfg: Lea
     rng = np.random.default_rng(cfg.seed)
     buffer = ReplayBuffer(spec, noise_space.dim, cfg.replay_capacity, seed=cfg.seed)
     state = RunState(next_checkpoint=cfg.checkpoint_every)
-    ckpt = run.latest() if resume else None
+    ckpt = run.resume_point() if resume else None
     if ckpt is not None:
         buffer, state = load_checkpoint(ckpt, learner, rng)
         run.truncate_metrics(state.env_step)

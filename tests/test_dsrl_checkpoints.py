@@ -1,0 +1,178 @@
+"""DSRL checkpoints on a fast fake task: integrity (sizes, SHA-256, fallback), extending a run, seed streams."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import shutil
+import warnings
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from policies.dsrl import make_variant
+from policies.noise import NoiseSpace
+from tacex_dsrl.checkpoint import load_tensors
+from tacex_dsrl.config import DynamicsConfig, EncoderConfig, LearnerConfig, SACConfig, TrainConfig
+from tacex_dsrl.dsrl import DSRLConfig, RunDir, train_dsrl
+from tacex_dsrl.errors import UserError
+
+SMALL = LearnerConfig(
+    encoder=EncoderConfig(image_size=16, cnn_channels=(4,), visual_latent_dim=4), sac=SACConfig(hidden=(8,)),
+    dynamics=DynamicsConfig(num_members=2, hidden=(8,)), train=TrainConfig(batch_size=8, utd=1, warmup_steps=40),
+)
+# 30-step episodes (a chunk of 20, then one cut short at 10); checkpoints at the episode ends 60, 120 and 180
+RUN = DSRLConfig(total_env_steps=180, eval_every=1000, eval_episodes=0, checkpoint_every=40, replay_capacity=100,
+                 image_size=16, seed=5)
+
+
+class ImageEnv:
+    """A fast task: a 16x16 image showing the step of its last render, a seeded state, success at step ``end_at``."""
+
+    def __init__(self, end_at: int = 30, max_steps: int = 40):
+        self.unwrapped, self.task_description = self, "touch the cube"
+        self.end_at, self.max_steps, self.seeds = end_at, max_steps, []
+
+    def _obs(self):
+        return {"image": np.full((16, 16, 3), self.rendered_at, np.uint8), "state": self.start + self.steps / 10}
+
+    def reset(self, seed=None, options=None):
+        self.seeds.append(seed)
+        self.start = np.random.default_rng(seed).normal(size=8).astype(np.float32)
+        self.steps, self.rendered_at, self.requested = 0, 0, False
+        return self._obs(), {}
+
+    def request_images(self):
+        self.requested = True
+
+    def render_images(self):
+        self.rendered_at, self.requested = self.steps, False
+        return {"image": np.full((16, 16, 3), self.rendered_at, np.uint8)}
+
+    def step(self, action):
+        self.steps += 1
+        if self.requested:
+            self.render_images()
+        terminated = self.steps >= self.end_at
+        truncated = self.steps >= self.max_steps and not terminated
+        reward = float(np.tanh(np.asarray(action)[:3] + self.start[:3]).sum())
+        return self._obs(), reward, terminated, truncated, {"is_success": terminated}
+
+    def close(self):
+        pass
+
+
+class Decoder:
+    """Turns noise into actions directly; records the noise of every decode."""
+
+    policy = SimpleNamespace(config=SimpleNamespace(image_features={}))
+
+    def __init__(self):
+        self.noises, self.instruction = [], ""
+
+    def noise_space(self, kind: str = "tiled", magnitude: float = 1.0) -> NoiseSpace:
+        return NoiseSpace(kind, 50, 32, magnitude)
+
+    def decode(self, obs, noise):
+        self.noises.append(noise.clone())
+        return torch.tanh(noise[..., :7])
+
+
+def _train(run_dir: Path, cfg: DSRLConfig = RUN, resume: bool = False):
+    env, decoder = ImageEnv(), Decoder()
+    learner, state = train_dsrl(env, decoder, decoder.noise_space(), make_variant("dsrl-sac"), SMALL, cfg, run_dir,
+                                resume=resume, progress=False)
+    return learner, state, env, decoder
+
+
+def _learner_tensors(run_dir: Path, step: int) -> dict[str, torch.Tensor]:
+    return load_tensors(run_dir / "checkpoints" / f"step_{step:09d}" / "learner.safetensors")[0]
+
+
+def _flip_a_byte(path: Path) -> None:
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # same size: only the digest can tell
+    path.write_bytes(bytes(data))
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """An uninterrupted 180-step run, and one stopped at its step-120 checkpoint (copied per test)."""
+    full, stopped = tmp_path_factory.mktemp("full"), tmp_path_factory.mktemp("stopped")
+    _train(full)
+    _train(stopped, dataclasses.replace(RUN, total_env_steps=120))
+    return full, stopped
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_the_previous_checkpoint_is_kept_and_each_file_is_recorded_by_size_and_sha256(reference):
+    full, _ = reference
+    assert sorted(p.name for p in (full / "checkpoints").iterdir()) == ["latest.json", "step_000000120", "step_000000180"]
+    ckpt = full / "checkpoints" / "step_000000180"
+    files = json.loads((ckpt / "state.json").read_text())["files"]
+    assert sorted(files) == ["learner.safetensors", "replay.safetensors", "rng.safetensors"]
+    for name, record in files.items():
+        data = (ckpt / name).read_bytes()
+        assert record == {"size": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+    assert RunDir(full).resume_point() == ckpt
+
+
+def test_a_corrupted_newest_checkpoint_falls_back_to_the_previous_one_and_the_run_completes(reference, tmp_path):
+    full, stopped = reference
+    run_dir = _copy(stopped, tmp_path / "run")
+    assert RunDir(run_dir).latest().name == "step_000000120"
+    _flip_a_byte(run_dir / "checkpoints" / "step_000000120" / "learner.safetensors")
+    with pytest.warns(RuntimeWarning, match=r"step_000000120.*learner\.safetensors.*SHA-256.*resuming from the older "
+                                            r"checkpoint .*step_000000060") as caught:
+        _, state, env, _ = _train(run_dir, resume=True)
+    assert len(caught) == 1 and "\n" not in str(caught[0].message)
+    assert state.env_step == 180 and state.episode == 6
+    assert len(env.seeds) == 1 + 4  # the shape probe, then episodes 2-5: resumed from step 60
+    episodes = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["env_step"] for r in episodes] == [30, 60, 90, 120, 150, 180]  # lines after step 60 were rewritten
+    ours, theirs = _learner_tensors(run_dir, 180), _learner_tensors(full, 180)
+    for key in theirs:  # resuming from the older checkpoint still reproduces the uninterrupted run
+        assert torch.equal(ours[key], theirs[key]), key
+
+
+def test_when_no_checkpoint_verifies_resume_is_refused_in_one_sentence(reference, tmp_path):
+    _, stopped = reference
+    run_dir = _copy(stopped, tmp_path / "run")
+    for step in ("step_000000120", "step_000000060"):
+        _flip_a_byte(run_dir / "checkpoints" / step / "replay.safetensors")
+    with pytest.raises(UserError) as err:
+        _train(run_dir, resume=True)
+    message = str(err.value)
+    assert "\n" not in message and message.startswith("no checkpoint in") and "step_000000060" in message
+    assert "step_000000120" in message and "restore one of them or start a new run" in message
+
+
+def test_a_truncated_file_is_caught_by_its_recorded_size(reference, tmp_path):
+    _, stopped = reference
+    run_dir = _copy(stopped, tmp_path / "run")
+    rng_file = run_dir / "checkpoints" / "step_000000120" / "rng.safetensors"
+    rng_file.write_bytes(rng_file.read_bytes()[:-1])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert RunDir(run_dir).resume_point().name == "step_000000060"
+    assert len(caught) == 1 and "bytes where" in str(caught[0].message)
+    assert RunDir(run_dir).resume_point(warn=False).name == "step_000000060"
+
+
+@pytest.mark.parametrize("pointer", ["../../etc", "/etc", ".", "step_000000999"])
+def test_latest_refuses_a_pointer_outside_the_checkpoints_directory(reference, tmp_path, pointer):
+    _, stopped = reference
+    run_dir = _copy(stopped, tmp_path / "run")
+    (run_dir / "checkpoints" / "latest.json").write_text(json.dumps({"checkpoint": pointer}))
+    with pytest.raises(UserError, match="which is not a checkpoint directory inside"):
+        RunDir(run_dir).latest()
+    with pytest.raises(UserError, match="which is not a checkpoint directory inside"):
+        _train(run_dir, resume=True)
