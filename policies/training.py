@@ -81,6 +81,9 @@ def resolved_config(req: TrainRequest, learner_cfg: LearnerConfig, cfg: DSRLConf
 def check_run_dir(out: Path, config: dict[str, Any], resume: bool) -> None:
     """Refuses to overwrite a run, or to resume one written with another config or a broken checkpoint.
 
+    A resumed run may ask for more ``total_env_steps`` than it was written with (it is
+    extended); fewer, or any other change, is refused.
+
     Args:
         out: Run directory.
         config: The resolved config of this request.
@@ -100,7 +103,14 @@ def check_run_dir(out: Path, config: dict[str, Any], resume: bool) -> None:
         theirs = json.loads(saved.read_text())
     except ValueError:
         raise UserError(f"--resume {str(out)!r}: its config.json is not valid JSON; restore it or start a new --out") from None
-    diffs = sorted(_diff(theirs, json.loads(json.dumps(config))))
+    ours = json.loads(json.dumps(config))
+    diffs = sorted(_diff(theirs, ours))
+    steps, saved_steps = ours["run"]["total_env_steps"], (theirs.get("run") or {}).get("total_env_steps")
+    if "run.total_env_steps" in diffs and isinstance(saved_steps, int) and steps > saved_steps:
+        diffs.remove("run.total_env_steps")  # extending the run
+    if diffs == ["run.total_env_steps"]:
+        raise UserError(f"--resume {str(out)!r} was written for {saved_steps} env steps and --steps {steps} is fewer; "
+                        f"a resumed run can be extended (--steps {saved_steps} or more) but not shortened")
     if diffs:
         raise UserError(f"--resume {str(out)!r} was written with another config (differs in {', '.join(diffs[:4])}); "
                          "resume with the same options or start a new --out")
@@ -147,7 +157,7 @@ def train(req: TrainRequest, learner_cfg: LearnerConfig = LearnerConfig(), cfg: 
         env = tasks.make_env(config["request"]["task"], tactile=True, image_size=decoder_image_size(decoder), seed=cfg.seed, **kwargs)
     decoder.instruction = env.unwrapped.task_description
     out.mkdir(parents=True, exist_ok=True)
-    if not req.resume:
+    if not req.resume or json.loads((out / "config.json").read_text()) != json.loads(json.dumps(config)):
         atomic_write(out / "config.json", lambda tmp: Path(tmp).write_text(json.dumps(config, indent=2)))
     try:
         learner, state = train_dsrl(env, decoder, noise_space, variant, learner_cfg, cfg, out, req.resume, progress)

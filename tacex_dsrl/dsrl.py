@@ -421,12 +421,8 @@ def train_dsrl(env, decoder, noise_space, variant: DSRLVariant, learner_cfg: Lea
     start, start_step = time.perf_counter(), state.env_step
     while state.env_step < cfg.total_env_steps:
         if cfg.eval_episodes and state.env_step >= state.next_eval:
-            record = evaluate_steering(env, decoder, noise_space, learner, spec, cfg.eval_episodes, cfg.eval_seed, tcfg.query_frequency)
-            record.update(env_step=state.env_step, kind="eval")
-            state.evals.append(record)
             state.next_eval += cfg.eval_every
-            run.log(record)
-            writer.add_scalar("eval/success_rate", record["success_rate"], state.env_step)
+            evaluate_once(env, decoder, noise_space, learner, spec, cfg, tcfg.query_frequency, state, run, writer)
         ep_return, ep_success = train_episode(env, decoder, noise_space, variant, learner, buffer, spec, state, rng, tcfg, cfg, run, writer, bar)
         run.log({"kind": "episode", "env_step": state.env_step, "episode": state.episode, "return": ep_return, "is_success": ep_success})
         last = state.evals[-1]["success_rate"] if state.evals else float("nan")
@@ -436,14 +432,26 @@ def train_dsrl(env, decoder, noise_space, variant: DSRLVariant, learner_cfg: Lea
             save_checkpoint(run, learner, buffer, state, rng)
     bar.close()
     if cfg.eval_episodes:
-        final = evaluate_steering(env, decoder, noise_space, learner, spec, cfg.eval_episodes, cfg.eval_seed, tcfg.query_frequency)
-        final.update(env_step=state.env_step, kind="eval")
-        state.evals.append(final)
-        run.log(final)
-        writer.add_scalar("eval/success_rate", final["success_rate"], state.env_step)
+        evaluate_once(env, decoder, noise_space, learner, spec, cfg, tcfg.query_frequency, state, run, writer)
     writer.close()
     save_checkpoint(run, learner, buffer, state, rng)
     return learner, state
+
+
+def evaluate_once(env, decoder, noise_space, learner, spec, cfg: DSRLConfig, query_frequency: int, state: RunState,
+                  run: RunDir, writer) -> None:
+    """Evaluates deterministic steering now and logs it, unless the run was already evaluated at this env step.
+
+    A resumed finished run, or one extended past its old ``total_env_steps``, was
+    evaluated at its last step already; evaluating again would log the same point twice.
+    """
+    if state.evals and state.evals[-1]["env_step"] == state.env_step:
+        return
+    record = evaluate_steering(env, decoder, noise_space, learner, spec, cfg.eval_episodes, cfg.eval_seed, query_frequency)
+    record.update(env_step=state.env_step, kind="eval")
+    state.evals.append(record)
+    run.log(record)
+    writer.add_scalar("eval/success_rate", record["success_rate"], state.env_step)
 
 
 def train_episode(env, decoder, noise_space, variant, learner, buffer, spec, state, rng, tcfg, cfg, run, writer, bar) -> tuple[float, bool]:

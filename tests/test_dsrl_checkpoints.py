@@ -176,3 +176,49 @@ def test_latest_refuses_a_pointer_outside_the_checkpoints_directory(reference, t
         RunDir(run_dir).latest()
     with pytest.raises(UserError, match="which is not a checkpoint directory inside"):
         _train(run_dir, resume=True)
+
+
+@pytest.fixture
+def fake_task(monkeypatch):
+    """``policies.training.train`` on ImageEnv and Decoder instead of LIBERO and a VLA."""
+    import policies.vla
+    import tasks
+
+    monkeypatch.setattr(policies.vla, "load_decoder", lambda *args, **kwargs: Decoder())
+    monkeypatch.setattr(tasks, "make_env", lambda *args, **kwargs: ImageEnv())
+
+
+def _app(out: Path, steps: int, resume: bool = False, seed: int = 5) -> dict:
+    from policies.training import TrainRequest, train
+
+    req = TrainRequest(task="58", variant="dsrl-sac", policy="/fake/pi0", out=str(out), resume=resume)
+    cfg = dataclasses.replace(RUN, total_env_steps=steps, eval_every=30, eval_episodes=1, checkpoint_every=30, seed=seed)
+    return train(req, SMALL, cfg, progress=False)
+
+
+def _files(path: Path):
+    return sorted((str(p.relative_to(path)), p.read_bytes()) for p in path.rglob("*") if p.is_file())
+
+
+def test_a_finished_run_resumed_with_more_steps_is_extended_and_fewer_are_refused(fake_task, tmp_path):
+    out = tmp_path / "run"
+    first = _app(out, 60)
+    assert first["env_steps"] == 60 and [e["env_step"] for e in first["evals"]] == [0, 30, 60]
+    extended = _app(out, 120, resume=True)
+    assert extended["env_steps"] == 120
+    assert [e["env_step"] for e in extended["evals"]] == [0, 30, 60, 90, 120]  # step 60 evaluated once
+    assert extended["gradient_steps"] > first["gradient_steps"]
+    assert json.loads((out / "config.json").read_text())["run"]["total_env_steps"] == 120
+    records = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["env_step"] for r in records if r["kind"] == "eval"] == [0, 30, 60, 90, 120]
+    assert [r["env_step"] for r in records if r["kind"] == "episode"] == [30, 60, 90, 120]
+    assert json.loads((out / "summary.json").read_text())["env_steps"] == 120
+    assert RunDir(out).latest().name == "step_000000120"
+    before = _files(out)
+    with pytest.raises(UserError) as err:
+        _app(out, 60, resume=True)  # half the steps: refused
+    message = str(err.value)
+    assert "\n" not in message and "written for 120 env steps and --steps 60 is fewer" in message
+    with pytest.raises(UserError, match=r"another config \(differs in run\.seed\)"):
+        _app(out, 240, resume=True, seed=6)  # more steps do not excuse another change
+    assert _files(out) == before
