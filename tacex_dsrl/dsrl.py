@@ -156,7 +156,9 @@ def run_chunk(env, decoder, noise_space, obs: dict, w: np.ndarray, query_frequen
 def execute_chunk(env, decoder, obs: dict, noise: torch.Tensor, query_frequency: int) -> tuple[dict, list[float], bool, bool, dict]:
     """Decodes ``noise`` (1, chunk_len, noise_dim) and executes the chunk's first ``query_frequency`` actions.
 
-    Fresh images are requested for the chunk's last step (the next query).
+    The returned observation carries images of the chunk's final state: they
+    are requested for its last step, and rendered after the step that ends an
+    episode early (else s' would hold the frame of the previous query).
     Returns what ``run_chunk`` returns.
     """
     chunk = decoder.decode(obs, noise)[0, :query_frequency].double().numpy()
@@ -170,6 +172,8 @@ def execute_chunk(env, decoder, obs: dict, noise: torch.Tensor, query_frequency:
         rewards.append(float(reward))
         if terminated or truncated:
             break
+    if len(rewards) < len(chunk) and "image" in obs and hasattr(env.unwrapped, "render_images"):
+        obs, info = {**obs, **env.unwrapped.render_images()}, {**info, "images_fresh": True}
     return obs, rewards, bool(terminated), bool(truncated), info
 
 

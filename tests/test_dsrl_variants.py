@@ -132,6 +132,41 @@ def test_run_chunk_executes_the_first_query_frequency_actions_and_requests_image
     assert len(rewards) == 5 and term  # a terminal step ends the chunk
 
 
+class RenderingEnv(FakeEnv):
+    """FakeEnv with images rendered on demand, as tasks.libero_env's "on_request" mode: a frame shows its step."""
+
+    def __init__(self, end_at: int = 1000):
+        super().__init__(end_at)
+        self.frame, self.requested, self.renders = 0, False, []
+
+    def request_images(self):
+        super().request_images()
+        self.requested = True
+
+    def render_images(self):
+        self.frame, self.requested = len(self.actions), False
+        self.renders.append(self.frame)
+        return {"image": np.full((4, 4, 3), self.frame, np.uint8)}
+
+    def step(self, action):
+        obs, reward, term, trunc, info = super().step(action)
+        rendered = self.requested
+        if rendered:
+            self.render_images()
+        return {**obs, "image": np.full((4, 4, 3), self.frame, np.uint8)}, reward, term, trunc, {**info, "images_fresh": rendered}
+
+
+def test_a_chunk_ended_early_returns_images_rendered_after_its_last_step():
+    space, w = NoiseSpace("tiled", 50, 32), np.zeros(32, np.float32)
+    env = RenderingEnv(end_at=7)
+    obs, rewards, term, _, info = run_chunk(env, FakeDecoder(), space, {}, w, query_frequency=20)
+    assert len(rewards) == 7 and term and env.requests == []  # ended before the step that requests images
+    assert env.renders == [7] and np.all(obs["image"] == 7) and info["images_fresh"]  # not the frame of step 0
+    full = RenderingEnv()
+    obs, rewards, _, _, info = run_chunk(full, FakeDecoder(), space, {}, w, query_frequency=20)
+    assert full.renders == [20] and np.all(obs["image"] == 20) and info["images_fresh"]  # one render per chunk
+
+
 def test_a_nan_loss_stops_with_a_message_naming_the_last_good_checkpoint(tmp_path):
     run = RunDir(tmp_path)
     check_finite({"losses/critic": 1.0, "critic/q1": float("nan")}, 10, run)  # only losses count
