@@ -1,72 +1,16 @@
-"""Finding pretrained files: a local directory, or a Hugging Face Hub repo id.
+"""Uploading a run's steering head to the Hugging Face Hub.
 
-Everything is loaded from a local directory; a repo id is first fetched with
-``huggingface_hub.snapshot_download`` (safe file types only), so a Hub
-checkpoint and a local one go through the same code afterwards.
+Loading from the Hub (a local directory or a repo id) is ``policies.pretrained``;
+this module only finds, stages and pushes a run's head.
 """
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
-REPO_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*/[A-Za-z0-9][A-Za-z0-9_.-]*$")
-# Only JSON configs, safetensors weights and text cards are fetched: nothing to unpickle.
-SAFE_PATTERNS = ("*.json", "*.safetensors", "*.md", "*.txt", "*.model")
+from policies.pretrained import REPO_ID
 
-
-class HubUnavailableError(FileNotFoundError):
-    """A repo id could not be fetched (no network, unknown repo, or no access)."""
-
-
-def resolve_pretrained(name_or_path: str | Path, required: tuple[str, ...], what: str) -> Path:
-    """Returns a local directory holding ``required`` files for a directory or repo id.
-
-    Args:
-        name_or_path: A local directory, or a Hub repo id ``owner/name``.
-        required: File names the directory must contain (e.g. ``config.json``).
-        what: What is being loaded, for error messages (``"policy"``).
-
-    Raises:
-        FileNotFoundError: A local directory lacks a required file, or the name
-            is neither a directory nor a repo id.
-        HubUnavailableError: The repo id could not be downloaded.
-    """
-    text = str(name_or_path)
-    path = Path(text).expanduser()
-    if path.exists() or not REPO_ID.match(text):
-        if not path.is_dir():
-            raise FileNotFoundError(
-                f"{what} {text!r} is neither a local directory nor a Hub repo id of the form owner/name"
-            )
-        _check_files(path, required, what)
-        return path
-    local = Path(_download(text, what))
-    _check_files(local, required, what)
-    return local
-
-
-def _download(repo_id: str, what: str) -> str:
-    from huggingface_hub import snapshot_download
-    from huggingface_hub.errors import HfHubHTTPError
-
-    try:
-        return snapshot_download(repo_id, allow_patterns=list(SAFE_PATTERNS))
-    except (OSError, HfHubHTTPError, ValueError) as err:
-        reason = type(err).__name__
-        raise HubUnavailableError(
-            f"{what} {repo_id!r} is not a local directory and could not be downloaded from the Hugging Face Hub "
-            f"({reason}: no network access, or no such repo); pass the path of a local directory holding it instead"
-        ) from None
-
-
-def _check_files(path: Path, required: tuple[str, ...], what: str) -> None:
-    missing = [name for name in required if not (path / name).is_file()]
-    if missing:
-        raise FileNotFoundError(
-            f"{what} directory {str(path)!r} lacks {', '.join(missing)}; a saved {what} holds {', '.join(required)}"
-        )
-
+__all__ = ["HEAD_SUBDIR", "REPO_ID", "find_steering_head", "push_steering_head", "stage_steering_head"]
 
 HEAD_SUBDIR = "steering_head"
 

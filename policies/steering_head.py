@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from policies.hub import resolve_pretrained
+from policies.pretrained import resolve_pretrained
 from policies.noise import NoiseSpace
 from tacex_dsrl.config import EncoderConfig, SACConfig, from_dict, to_dict
 from tacex_dsrl.errors import UserError

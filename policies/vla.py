@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from policies.hub import resolve_pretrained
+from policies.pretrained import resolve_pretrained
 from policies.noise import NoiseSpace
 
 log = logging.getLogger(__name__)

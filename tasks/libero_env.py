@@ -45,7 +45,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from tasks.registry import SUITE, TACTILE_LIBERO_90
+from tasks.libero_tasks import SUITE, TACTILE_LIBERO_90
 from tasks.tactile_gripper import (
     DEFAULT_GEOM_GRID,
     FINGERS,
@@ -137,7 +137,7 @@ class TactileLiberoEnv(gym.Env):
     """One tactile LIBERO-90 task (see the module docstring for the contract).
 
     Args:
-        task_id: libero_90 task index, one of `tasks.registry.TACTILE_LIBERO_90`.
+        task_id: libero_90 task index, one of `tasks.libero_tasks.TACTILE_LIBERO_90`.
         tactile: tactile Panda gripper and ``tactile`` observation, else plain Panda.
         image_size: height and width of both camera images.
         seed: seed of the first `reset` if that reset is given none.

@@ -10,21 +10,11 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from tasks.libero_tasks import SUITE, TACTILE_LIBERO_90  # noqa: F401  (also imported from here)
+
 if TYPE_CHECKING:
     from tasks.libero_env import TactileLiberoEnv
 
-# libero_90 index -> short description (benchmark order, see shared/STACK.md).
-TACTILE_LIBERO_90: dict[int, str] = {
-    58: "pick up the ketchup and put it in the tray",
-    69: "put the chocolate pudding to the left of the plate",
-    61: "pick up the chocolate pudding and put it in the tray",
-    77: "pick up the book and place it in the back compartment of the caddy",
-    55: "pick up the alphabet soup and put it in the tray",
-    21: "turn on the stove and put the frying pan on it",
-    56: "pick up the butter and put it in the tray",
-    20: "turn on the stove",
-}
-SUITE = "libero_90"
 TASK_NAMES: tuple[str, ...] = tuple(f"{SUITE}/{i}" for i in TACTILE_LIBERO_90)
 
 
