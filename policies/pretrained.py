@@ -2,7 +2,10 @@
 
 Everything is loaded from a local directory; a repo id is first fetched with
 ``huggingface_hub.snapshot_download`` (safe file types only), so a Hub
-checkpoint and a local one go through the same code afterwards.
+checkpoint and a local one go through the same code afterwards. With
+``HF_HUB_OFFLINE=1``, or when one short probe finds the Hub unreachable, only
+the local Hugging Face cache is consulted, so an offline machine gets the
+one-sentence error at once instead of after the download's retries.
 
 ``policies.vla`` (the frozen VLA) and ``policies.steering_head`` both load
 through here. It imports no other module of the project, so neither loader
@@ -12,12 +15,15 @@ check it) and no import cycle can form between them.
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
 REPO_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*/[A-Za-z0-9][A-Za-z0-9_.-]*$")
 # Only JSON configs, safetensors weights and text cards are fetched: nothing to unpickle.
 SAFE_PATTERNS = ("*.json", "*.safetensors", "*.md", "*.txt", "*.model")
+# One HEAD request before downloading: snapshot_download alone retries for about 30 s on a dead network.
+PROBE_TIMEOUT_S = 3.0
 
 
 class HubUnavailableError(FileNotFoundError):
@@ -55,14 +61,37 @@ def _download(repo_id: str, what: str) -> str:
     from huggingface_hub import snapshot_download
     from huggingface_hub.errors import HfHubHTTPError
 
-    try:
-        return snapshot_download(repo_id, allow_patterns=list(SAFE_PATTERNS))
+    if _offline():
+        online, reason = False, "HF_HUB_OFFLINE is set and it is not in the local cache"
+    else:
+        online = _hub_reachable()
+        reason = "" if online else "no network access: the Hub could not be reached, and it is not in the local cache"
+    try:  # offline, a snapshot already in the local cache still loads
+        return snapshot_download(repo_id, allow_patterns=list(SAFE_PATTERNS), local_files_only=not online)
     except (OSError, HfHubHTTPError, ValueError) as err:
-        reason = type(err).__name__
+        reason = reason or f"{type(err).__name__}: no network access, or no such repo"
         raise HubUnavailableError(
             f"{what} {repo_id!r} is not a local directory and could not be downloaded from the Hugging Face Hub "
-            f"({reason}: no network access, or no such repo); pass the path of a local directory holding it instead"
+            f"({reason}); pass the path of a local directory holding it instead"
         ) from None
+
+
+def _offline() -> bool:
+    from huggingface_hub import constants
+
+    # constants reads the variable once, at import; a later export still counts
+    return constants.HF_HUB_OFFLINE or os.environ.get("HF_HUB_OFFLINE", "").upper() in {"1", "ON", "YES", "TRUE"}
+
+
+def _hub_reachable() -> bool:
+    import httpx
+    from huggingface_hub import constants, get_session
+
+    try:  # any HTTP answer will do: this only tells a dead network from a live one
+        get_session().head(constants.ENDPOINT, timeout=PROBE_TIMEOUT_S)
+    except (httpx.TransportError, OSError):
+        return False
+    return True
 
 
 def _check_files(path: Path, required: tuple[str, ...], what: str) -> None:
