@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -57,8 +58,13 @@ def test_each_variant_completes_a_short_run_on_task_58(task58, tmp_path, name):
     assert state.updates == learner.num_updates == 6
     records = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     evals = [r for r in records if r["kind"] == "eval"]
-    assert [e["env_step"] for e in evals] == [0, 60] and all(0 <= e["success_rate"] <= 1 for e in evals)
+    assert [e["env_step"] for e in evals] == [0, 60]
     base = [r for r in records if r["kind"] == "base"]
+    for e in evals + base:  # a rate over whole episodes, and its binomial standard error
+        wins = e["success_rate"] * e["episodes"]
+        assert wins == round(wins) and e["success_stderr"] == pytest.approx(math.sqrt(
+            e["success_rate"] * (1 - e["success_rate"]) / e["episodes"]))
+    assert state.evals == [{k: e[k] for k in state.evals[0]} for e in evals]
     assert len(base) == 1 and base[0]["episodes"] == 1 and state.base == {k: base[0][k] for k in state.base}
     assert [r["env_step"] for r in records if r["kind"] == "episode"] == [40, 60]
     assert (tmp_path / "checkpoints" / "latest.json").is_file()
@@ -100,7 +106,12 @@ def test_cli_train_writes_every_output(finished_run):
     assert config["learner"]["train"]["batch_size"] == 8 and config["learner"]["sac"]["actor_lr"] == 1e-4
     summary = json.loads((out / "summary.json").read_text())
     assert 0 <= summary["final_return"] <= 1 and 0 <= summary["normalized_auc"] <= 1
-    assert 0 <= summary["base_success_rate"] <= 1  # the unsteered π0 on the same evaluation seeds
+    records = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    evals = [r for r in records if r["kind"] == "eval"]
+    (base,) = [r for r in records if r["kind"] == "base"]  # the unsteered π0 on the same evaluation seeds
+    assert summary["base_success_rate"] == base["success_rate"]
+    assert summary["final_success_rate"] == evals[-1]["success_rate"]
+    assert [e["success_rate"] for e in summary["evals"]] == [e["success_rate"] for e in evals]
     assert [e["env_step"] for e in summary["evals"]] == [0, 80, 160, 200]
     ckpt = out / "checkpoints" / json.loads((out / "checkpoints" / "latest.json").read_text())["checkpoint"]
     assert {p.name for p in ckpt.iterdir()} == {"learner.safetensors", "replay.safetensors", "rng.safetensors", "state.json"}

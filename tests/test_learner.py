@@ -134,3 +134,32 @@ def test_load_learner_rebuilds_a_drq_checkpoint(tmp_path):
     batch = make_buffer().sample(4)
     assert type(loaded) is DrQLearner
     assert torch.equal(learner.act(batch.obs, deterministic=True), loaded.act(batch.obs, deterministic=True))
+
+
+def test_a_default_learner_uses_the_paper_constants():
+    """test_paper_defaults checks the config; this checks that the learner built from it runs with those values."""
+    spec = ObservationSpec(state_dim=3)
+    learner = MaxInfoSACLearner(spec, 2, parse_weights("0,0,1"))
+    sac, dyn = LearnerConfig().sac, LearnerConfig().dynamics
+    lrs = {name: {g["lr"] for g in opt.param_groups} for name, opt in learner.optimizers().items()}
+    assert lrs == {"actor_opt": {sac.actor_lr}, "critic_opt": {sac.critic_lr}, "alpha_opt": {sac.temperature_lr},
+                   "dynamics_opt": {dyn.lr}, "lambda_opt": {dyn.lambda_lr}}
+    assert isinstance(learner.curiosity.dynamics_opt, torch.optim.AdamW)
+    assert {g["weight_decay"] for g in learner.curiosity.dynamics_opt.param_groups} == {dyn.weight_decay}
+    held = lambda opt: {id(p) for g in opt.param_groups for p in g["params"]}  # noqa: E731
+    assert held(learner.actor_opt) == {id(p) for p in learner.actor.parameters()}
+    assert held(learner.critic_opt) == {id(p) for p in [*learner.critic.parameters(), *learner.encoder.parameters()]}
+    assert learner.lam.item() == pytest.approx(dyn.init_lambda)
+
+    rng = np.random.default_rng(0)
+    buf = ReplayBuffer(spec, 2, capacity=32, seed=0)
+    for _ in range(32):
+        buf.add({"state": rng.normal(size=3)}, rng.uniform(-1, 1, 2), 0.0, 0.99, False, {"state": rng.normal(size=3)})
+    old_critic = [p.detach().clone() for p in learner.target_critic.parameters()]
+    old_actor = [p.detach().clone() for p in learner.target_actor.parameters()]
+    learner.update(buf.sample(16))
+    for old, target, online in ((old_critic, learner.target_critic, learner.critic),
+                                (old_actor, learner.target_actor, learner.actor)):
+        for o, t, p in zip(old, target.parameters(), online.parameters()):  # tau = 0.005 Polyak averaging
+            torch.testing.assert_close(t, o + sac.tau * (p.detach() - o))
+        assert any(not torch.equal(o, t) for o, t in zip(old, target.parameters()))

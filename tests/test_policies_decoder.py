@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -98,21 +99,39 @@ def test_wrong_noise_or_state_is_refused(pi0, obs):
         pi0.decode(obs | {"state": np.zeros(9, np.float32)}, pi0.sample_noise(1))
 
 
-def test_vla_parameters_unchanged_after_steering_update(pi0, obs):
+class _LiberoShapedEnv(gym.Env):
+    """Observations shaped like the tactile LIBERO env's, 7-D actions, 40-step episodes, never a success."""
+
+    action_space = gym.spaces.Box(-1.0, 1.0, (7,), np.float32)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return pf.libero_observation(28, seed or 0), {"is_success": False}
+
+    def step(self, action):
+        self.t += 1
+        return pf.libero_observation(28, self.t), 0.0, False, self.t >= 40, {"is_success": False}
+
+
+def test_a_dsrl_run_through_the_decoder_leaves_the_vla_frozen(pi0, tmp_path, one_torch_thread):
+    from policies.dsrl import make_variant
+    from tacex_dsrl.config import EncoderConfig, LearnerConfig, SACConfig, TrainConfig
+    from tacex_dsrl.dsrl import DSRLConfig, train_dsrl
+
     before = {k: v.clone() for k, v in pi0.policy.state_dict().items()}
-    space = pi0.noise_space("tiled")
-    head = torch.nn.Sequential(torch.nn.Linear(8, 32), torch.nn.Tanh())
-    opt = torch.optim.Adam(head.parameters(), lr=1e-2)
-    w = head(torch.as_tensor(obs["state"])[None])
-    actions = pi0.decode(obs, space.to_noise(w))
-    assert not actions.requires_grad  # the chunk is data to the learner, as env observations are
-    loss = (w - actions[:, :1, :1].mean()).pow(2).mean()
-    opt.zero_grad()
-    loss.backward()
-    opt.step()
+    small = LearnerConfig(encoder=EncoderConfig(image_size=28, cnn_channels=(4, 4)), sac=SACConfig(hidden=(16,)),
+                          train=TrainConfig(batch_size=4, utd=2, warmup_steps=20))
+    cfg = DSRLConfig(total_env_steps=80, eval_every=10**9, eval_episodes=0, checkpoint_every=10**9, replay_capacity=10)
+    learner, state = train_dsrl(_LiberoShapedEnv(), pi0, pi0.noise_space("tiled"), make_variant("dsrl-sac"), small,
+                                cfg, tmp_path, progress=False)
+    assert state.updates > 0  # the steering learner did take gradient steps on chunks the VLA decoded
+    vla = {id(p) for p in pi0.policy.parameters()}
+    assert not vla & {id(p) for opt in learner.optimizers().values() for g in opt.param_groups for p in g["params"]}
+    assert not pi0.policy.training and not any(p.requires_grad or p.grad is not None for p in pi0.policy.parameters())
     after = pi0.policy.state_dict()
-    assert all(torch.equal(before[k], after[k]) for k in before)
-    assert all(p.grad is None for p in pi0.policy.parameters())
+    assert after.keys() == before.keys() and all(torch.equal(before[k], after[k]) for k in before)
+    assert not pi0.decode(pf.libero_observation(28), pi0.sample_noise(1)).requires_grad
 
 
 def test_diffusion_noise_is_horizon_by_action_dim(diffusion, obs):
