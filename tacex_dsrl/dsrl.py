@@ -19,7 +19,9 @@ an env reset with the seed the uninterrupted run would use, and reproduces
 it: every random stream (torch, the warm-up sampler, the replay sampler) is
 saved. What can still differ is floating-point summation order in parallel
 CPU/GPU kernels; with ``torch.use_deterministic_algorithms`` and one thread
-the runs here matched exactly.
+the runs here matched exactly. The episode reset seeds, the warm-up sampler
+and the replay sampler draw from independent streams of the run seed
+(``SeedSequence(seed).spawn``), so no two of them share random numbers.
 """
 
 from __future__ import annotations
@@ -50,6 +52,8 @@ from tacex_dsrl.types import Batch, Observation, ObservationSpec
 
 
 CHECKPOINT_FILES = ("learner.safetensors", "replay.safetensors", "rng.safetensors")
+SEED_STREAMS = ("env", "noise", "replay")  # the order SeedSequence(seed).spawn gives them out
+TRAIN_SEEDS = 1_000_000_000  # training episodes reset with seeds below this, evaluation episodes above
 
 
 class TrainingDiverged(RuntimeError):
@@ -83,7 +87,8 @@ class DSRLConfig:
         checkpoint_every: Env steps between checkpoints (taken at the next episode end).
         replay_capacity: Chunk transitions kept.
         image_size: Side of the learner's image (paper: 64).
-        seed: Run seed: network init, episode seeds, samplers.
+        seed: Run seed: network init and SAC sampling (torch); episode seeds and the warm-up and replay samplers
+            each draw from their own stream of it (``seed_stream``).
         device: Torch device of the learner.
         eval_seed: First reset seed of the evaluation episodes (fixed across evaluations).
     """
@@ -96,7 +101,7 @@ class DSRLConfig:
     image_size: int = 64
     seed: int = 0
     device: str = "cpu"
-    eval_seed: int = 2_000_000_000  # far above the training seeds seed * 1_000_003 + episode
+    eval_seed: int = 2_000_000_000  # above the training episode seeds, all below TRAIN_SEEDS
 
 
 @dataclass
@@ -111,6 +116,30 @@ class RunState:
     next_checkpoint: int = 0
     evals: list[dict] = field(default_factory=list)
     base: dict | None = None
+
+
+def seed_stream(seed: int, purpose: str) -> np.random.SeedSequence:
+    """The run seed's independent stream for one purpose, so that no two consumers share random numbers.
+
+    Args:
+        seed: The run seed.
+        purpose: ``"env"`` (episode reset seeds), ``"noise"`` (warm-up noise sampler) or ``"replay"`` (replay sampler).
+    """
+    return np.random.SeedSequence(seed).spawn(len(SEED_STREAMS))[SEED_STREAMS.index(purpose)]
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """Reset seed of training episode ``episode``: the ``episode``-th child of the env stream, below ``TRAIN_SEEDS``.
+
+    Stateless, so a resumed run resets its next episode as the uninterrupted run does.
+
+    Args:
+        seed: The run seed.
+        episode: Index of the training episode.
+    """
+    env = seed_stream(seed, "env")
+    child = np.random.SeedSequence(env.entropy, spawn_key=(*env.spawn_key, episode))  # == env.spawn(episode + 1)[-1]
+    return int(np.random.default_rng(child).integers(TRAIN_SEEDS))
 
 
 def learner_observation(obs: dict[str, Any], spec: ObservationSpec) -> dict[str, np.ndarray]:
@@ -405,13 +434,14 @@ def train_dsrl(env, decoder, noise_space, variant: DSRLVariant, learner_cfg: Lea
 
     run, tcfg = RunDir(run_dir), learner_cfg.train
     run.path.mkdir(parents=True, exist_ok=True)
-    obs0, _ = env.reset(seed=cfg.seed)
+    obs0, _ = env.reset(seed=episode_seed(cfg.seed, 0))  # only the shapes are read
     tactile_shape = tuple(obs0["tactile"].shape) if "tactile" in obs0 else None
     spec = variant.spec(cfg.image_size, int(np.asarray(obs0["state"]).shape[0]), tactile_shape)
     torch.manual_seed(cfg.seed)
     learner = variant.make_learner(spec, noise_space.dim, learner_cfg, cfg.device)
-    rng = np.random.default_rng(cfg.seed)
-    buffer = ReplayBuffer(spec, noise_space.dim, cfg.replay_capacity, seed=cfg.seed)
+    rng = np.random.default_rng(seed_stream(cfg.seed, "noise"))
+    replay_seed = int(seed_stream(cfg.seed, "replay").generate_state(1, np.uint64)[0])
+    buffer = ReplayBuffer(spec, noise_space.dim, cfg.replay_capacity, seed=replay_seed)
     state = RunState(next_checkpoint=cfg.checkpoint_every)
     ckpt = run.resume_point() if resume else None
     if ckpt is not None:
@@ -464,7 +494,7 @@ def train_episode(env, decoder, noise_space, variant, learner, buffer, spec, sta
     The episode is cut short (without a terminal flag) once the run's
     ``total_env_steps`` are reached.
     """
-    obs, _ = env.reset(seed=cfg.seed * 1_000_003 + state.episode)
+    obs, _ = env.reset(seed=episode_seed(cfg.seed, state.episode))
     lobs, done, ep_return, info = learner_observation(obs, spec), False, 0.0, {}
     magnitude = noise_space.magnitude
     while not done and state.env_step < cfg.total_env_steps:

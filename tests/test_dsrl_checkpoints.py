@@ -222,3 +222,28 @@ def test_a_finished_run_resumed_with_more_steps_is_extended_and_fewer_are_refuse
     with pytest.raises(UserError, match=r"another config \(differs in run\.seed\)"):
         _app(out, 240, resume=True, seed=6)  # more steps do not excuse another change
     assert _files(out) == before
+
+
+def test_env_warmup_and_replay_draw_from_independent_streams_of_the_run_seed(tmp_path):
+    from tacex_dsrl.dsrl import episode_seed, seed_stream
+
+    cfg = dataclasses.replace(RUN, total_env_steps=60)
+    learner, _, env, decoder = _train(tmp_path / "a", cfg)
+    first_w = decoder.noises[0][0, 0].numpy()  # tiled noise: every step of the chunk is w
+    warmup = lambda rng: (1.0 * np.tanh(rng.standard_normal(32))).astype(np.float32)  # noqa: E731
+    env_seeds = env.seeds[1:]
+    assert env_seeds == [episode_seed(RUN.seed, i) for i in range(2)] and len(set(env_seeds)) == 2
+    for shared in (RUN.seed, env_seeds[0]):  # the old loop's sampler, or one seeded like the env
+        assert not np.allclose(first_w, warmup(np.random.default_rng(shared)))
+    assert np.array_equal(first_w, warmup(np.random.default_rng(np.random.SeedSequence(RUN.seed).spawn(3)[1])))
+    assert seed_stream(RUN.seed, "noise").spawn_key == (1,) and seed_stream(RUN.seed, "replay").spawn_key == (2,)
+    # the same seed gives the same run, bit for bit; another seed does not
+    _, _, env_b, decoder_b = _train(tmp_path / "b", cfg)
+    _, _, env_c, _ = _train(tmp_path / "c", dataclasses.replace(cfg, seed=RUN.seed + 1))
+    assert env_b.seeds == env.seeds and env_c.seeds[1:] != env_seeds
+    assert all(torch.equal(x, y) for x, y in zip(decoder.noises, decoder_b.noises, strict=True))
+    for name in ("learner", "replay", "rng"):
+        a = load_tensors(tmp_path / "a" / "checkpoints" / "step_000000060" / f"{name}.safetensors")
+        b = load_tensors(tmp_path / "b" / "checkpoints" / "step_000000060" / f"{name}.safetensors")
+        assert a[1] == b[1] and a[0].keys() == b[0].keys()
+        assert all(torch.equal(a[0][k], b[0][k]) for k in a[0]), name
