@@ -27,6 +27,12 @@ def add_selection_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--offline-updates", type=int, default=None, help="offline SAC updates (default: the preset's)")
     parser.add_argument("--keep-buffers", action="store_true",
                         help="keep each run's buffer.safetensors after its offline phase (default: the preset's)")
+    parser.add_argument("--bonus", choices=("intrinsic", "maxinfo"), default=None,
+                        help="intrinsic: the z-scored information gain is the SAC reward (the authors' explorer); "
+                             "maxinfo: eq. (4), lambda times it in the critic target and actor (default: the preset's)")
+    parser.add_argument("--aggregation", choices=("norm", "log_ratio"), default=None,
+                        help="how sigma is aggregated per modality: norm (eq. 4) or log_ratio (the authors') "
+                             "(default: the preset's)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default: 1)")
 
 
@@ -67,6 +73,10 @@ def experiment_config(args: argparse.Namespace):
                 raise UserError(f"--{name.replace('_', '-')} must be positive, got {value}")
             changes[name] = value
     with user_input():  # the config's own range checks
+        dyn = {k: getattr(args, k) for k in ("bonus", "aggregation") if getattr(args, k, None)}
+        if dyn:
+            learner = cfg.learner
+            changes["learner"] = dataclasses.replace(learner, dynamics=dataclasses.replace(learner.dynamics, **dyn))
         cfg = dataclasses.replace(cfg, **changes)
     return cfg, args.out or Path("runs") / f"explore-{args.preset}"
 

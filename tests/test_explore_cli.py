@@ -38,3 +38,16 @@ def test_summary_only_runs_nothing_and_writes_the_table_of_what_exists(capsys, t
     assert main(["explore", "--preset", "cpu", "--out", str(tmp_path), "--summary-only"]) == 0
     assert not (tmp_path / "single").exists(), "no run was started"
     assert (tmp_path / "single_table.md").exists() and (tmp_path / "multi_summary.json").exists()
+
+
+def test_bonus_and_aggregation_options_reach_the_learner_config():
+    import argparse
+
+    from cli.experiment_args import add_selection_arguments, experiment_config
+
+    parser = argparse.ArgumentParser()
+    add_selection_arguments(parser)
+    cfg, _ = experiment_config(parser.parse_args(["--preset", "cpu", "--bonus", "maxinfo", "--aggregation", "norm"]))
+    assert (cfg.learner.dynamics.bonus, cfg.learner.dynamics.aggregation) == ("maxinfo", "norm")
+    cfg, _ = experiment_config(parser.parse_args(["--preset", "cpu"]))
+    assert (cfg.learner.dynamics.bonus, cfg.learner.dynamics.aggregation) == ("intrinsic", "log_ratio")
