@@ -73,7 +73,8 @@ def test_each_variant_completes_a_short_run_on_task_58(task58, tmp_path, name):
     assert meta["learner"]["kind"] == learner.kind
     assert (learner.spec.tactile_shape is not None) == variant.tactile_state
     if name == "explore-then-exploit":
-        assert not learner.bonus_enabled  # 60 > 40 explore steps: exploiting by the end
+        # 60 > 40 explore steps: exploiting by the end, which the loop passes to every update
+        assert variant.bonus_active(39) and not variant.bonus_active(state.env_step)
 
 
 def _run_cli(args, timeout=600):
