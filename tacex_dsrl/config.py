@@ -117,9 +117,9 @@ class DynamicsConfig:
     lambda_lr: float = 3e-4
     init_lambda: float = 1.0
     bonus: str = "maxinfo"
-    # By measurement (README, experiments/results/README.md): on the cheap exploration problem "norm"
-    # reached 17.8% pad contact in the last 20% of 4000 steps against 8.7% for "log_ratio" (3 seeds), and
-    # it separated contact from free space at least as well (benchmarks/gain_separation.py).
+    # By measurement (README, experiments/results/README.md): on the main job's problem "norm" reached
+    # 16.7% pad contact in the last 20% of 4000 steps against 13.3% for "log_ratio" (3 seeds, norm ahead on 2),
+    # and it separated contact from free space at least as well (benchmarks/gain_separation.py).
     aggregation: str = "norm"
     aleatoric_std: float = 1e-3
     targets: str = "frozen"
