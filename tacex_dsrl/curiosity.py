@@ -107,7 +107,15 @@ class Curiosity(nn.Module):
         Returns:
             (bonus (B,), per-modality I^k and the raw weighted gain under ``"gain"``).
         """
-        preds = self.dynamics(self._inputs(feats), actions)
+        return self.bonus_of(self.predict(feats, actions), lam)
+
+    def predict(self, feats: Features, actions: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The members' standardized predictions at (features, actions): modality -> (E, B, d)."""
+        return self.dynamics(self._inputs(feats), actions)
+
+    def bonus_of(self, preds: dict[str, torch.Tensor], lam: torch.Tensor | None = None
+                 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """`bonus` from member predictions already made (see ``predict``)."""
         return tacex_bonus(preds, self.weights, 1.0 if lam is None else lam, self.cfg.aggregation,
                            self.cfg.aleatoric_std, self.gain_stats.mean.float(), self.gain_stats.std)
 
@@ -131,8 +139,7 @@ class Curiosity(nn.Module):
         raw = self.dynamics.targets(next_targets, rewards)
         self.dynamics.normalizer.update(raw)
         targets = self.dynamics.split(self.dynamics.normalizer.normalize(raw))
-        preds = self.dynamics(self._inputs(feats), actions)
-        loss, info = losses.dynamics_loss(preds, targets)
+        loss, info = losses.dynamics_loss(self.predict(feats, actions), targets)
         self.dynamics_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.dynamics_opt.step()

@@ -239,8 +239,8 @@ class MaxInfoSACLearner(SACLearner):
 
         cur = self.curiosity
         feats = cur.features(obs, self.encoder(obs))
-        z, parts = cur.bonus(feats, actions)
-        preds = cur.dynamics(cur._inputs(feats), actions)
+        preds = cur.predict(feats, actions)  # one ensemble pass for the bonus and the sigmas
+        z, parts = cur.bonus_of(preds)
         sigmas = modality_disagreement({k: v for k, v in preds.items() if k != "reward"})
         return {"bonus": z, **{f"gain/{k}": v for k, v in parts.items()}, **{f"sigma/{k}": v for k, v in sigmas.items()}}
 
