@@ -1,0 +1,225 @@
+"""tacex_dsrl.vector.EnvPool on real exploration envs: same numbers as in-process envs, subsets, failures, close."""
+
+from __future__ import annotations
+
+import functools
+import os
+import subprocess
+import sys
+import textwrap
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from tacex_dsrl.errors import UserError
+from tacex_dsrl.vector import EnvPool
+
+EPISODE = 8
+
+
+def explore_env(i: int, base: int = 0):
+    """Env i of a pool: explore/single without images, seeded base + i."""
+    import tasks
+
+    return tasks.make_env("explore/single", images=False, seed=base + i, max_episode_steps=EPISODE)
+
+
+class FailsOnGrip(gym.Wrapper):
+    """Raises on a step whose grip command is above 0.5 (a bug inside an env, for the pool to report)."""
+
+    def step(self, action):
+        if float(np.asarray(action)[3]) > 0.5:
+            raise ValueError("grip command out of range for this test")
+        return self.env.step(action)
+
+
+def failing_env(i: int):
+    return FailsOnGrip(explore_env(i))
+
+
+def broken_factory(i: int):
+    if i == 1:
+        raise OSError("no such scene file for env 1")
+    return explore_env(i)
+
+
+def refusing_factory(i: int):
+    from tacex_dsrl.errors import UserError
+
+    raise UserError("--max-contact-force must be a force > 0 N, got -1")
+
+
+def exit_now(env, code: int) -> None:
+    os._exit(code)
+
+
+def target_of(env):
+    return env.unwrapped.target
+
+
+def same(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def actions(rng: np.random.Generator, n: int) -> list[np.ndarray]:
+    return [rng.uniform(-1, 1, 4).astype(np.float32) for _ in range(n)]
+
+
+@pytest.fixture(scope="module")
+def pool():
+    p = EnvPool(functools.partial(explore_env, base=100), 2)
+    yield p
+    p.close()
+
+
+def test_pool_matches_in_process_envs(pool):
+    envs = [explore_env(i, base=100) for i in range(2)]
+    try:
+        assert pool.observation_space == envs[0].observation_space and pool.action_space == envs[0].action_space
+        seeds = [7, 8]
+        got = pool.reset(seeds)
+        want = [env.reset(seed=s) for env, s in zip(envs, seeds)]
+        assert all(same(g[0], w[0]) for g, w in zip(got, want))
+        assert not same(got[0][0], got[1][0])  # two seeds, two starts
+        rng = np.random.default_rng(0)
+        for _ in range(EPISODE):
+            acts = actions(rng, 2)
+            got_steps = pool.step(acts)
+            want_steps = [env.step(a) for env, a in zip(envs, acts)]
+            for (go, gr, gt, gtr, gi), (wo, wr, wt, wtr, wi) in zip(got_steps, want_steps):
+                assert same(go, wo) and gr == wr and (gt, gtr) == (wt, wtr)
+                assert np.array_equal(gi["object_pos"], wi["object_pos"])
+        assert all(s[3] for s in got_steps)  # the episode is truncated, and nothing resets it
+        # a reset without seeds continues each env's own generator, as in-process
+        got = pool.reset([None, None])
+        want = [env.reset() for env in envs]
+        assert all(same(g[0], w[0]) for g, w in zip(got, want))
+    finally:
+        for env in envs:
+            env.close()
+
+
+def test_subset_step_leaves_the_other_env_alone(pool):
+    pool.reset([3, 4])
+    before = pool.apply(target_of)
+    pool.step(actions(np.random.default_rng(1), 1), indices=[1])
+    after = pool.apply(target_of)
+    assert np.array_equal(before[0], after[0])
+    assert not np.array_equal(before[1], after[1])
+    ((obs, _),) = pool.reset([5], indices=[0])
+    fresh = explore_env(0)
+    try:
+        assert same(obs, fresh.reset(seed=5)[0])
+    finally:
+        fresh.close()
+    assert np.array_equal(pool.apply(target_of)[1], after[1])
+
+
+def test_call_reads_and_restores_the_reset_generator(pool):
+    pool.reset([11, 12])
+    states = pool.call("get_rng_state")
+    first = pool.reset([None, None])
+    pool.call("set_rng_state", [(s,) for s in states])
+    again = pool.reset([None, None])
+    assert all(same(a[0], b[0]) for a, b in zip(first, again))
+
+
+def test_async_step_returns_in_the_order_of_indices(pool):
+    starts = [obs for obs, _ in pool.reset([1, 2])]
+    right, left = np.array([1, 0, 0, -1], np.float32), np.array([-1, 0, 0, -1], np.float32)
+    pool.step_async([right, left], indices=[1, 0])  # env 1 moves to +x, env 0 to -x
+    with pytest.raises(RuntimeError, match="step_wait"):
+        pool.reset([0, 0])
+    (obs1, *_), (obs0, *_) = pool.step_wait()
+    assert obs1["state"][0] > starts[1]["state"][0] and obs0["state"][0] < starts[0]["state"][0]
+    with pytest.raises(RuntimeError, match="no step is under way"):
+        pool.step_wait()
+
+
+def test_bad_arguments_are_refused(pool):
+    with pytest.raises(ValueError, match="indices"):
+        pool.step(actions(np.random.default_rng(0), 1), indices=[2])
+    with pytest.raises(ValueError, match="2 envs"):
+        pool.reset([0])
+    with pytest.raises(UserError, match=">= 1"):
+        EnvPool(explore_env, 0)
+    with pytest.raises(UserError, match="start method"):
+        EnvPool(explore_env, 1, context="fork")
+
+
+def test_worker_exception_is_a_runtime_error_and_the_pool_goes_on():
+    with EnvPool(failing_env, 2) as p:
+        p.reset([0, 1])
+        good = np.zeros(4, np.float32)
+        bad = np.array([0, 0, 0, 1], np.float32)
+        with pytest.raises(RuntimeError, match=r"env worker 1 failed: grip command out of range") as err:
+            p.step([good, bad])
+        assert any("FailsOnGrip" in note or "ValueError" in note for note in err.value.__notes__)
+        assert len(p.step([good, good])) == 2  # both answers were read: the pipes are still in step
+
+
+def test_failures_while_building_are_reported():
+    with pytest.raises(RuntimeError, match="env worker 1 failed: no such scene file for env 1"):
+        EnvPool(broken_factory, 2)
+    with pytest.raises(UserError, match="max-contact-force"):
+        EnvPool(refusing_factory, 1)
+
+
+def test_dead_worker_is_an_error_not_a_hang():
+    p = EnvPool(explore_env, 2)
+    try:
+        p.reset([0, 1])
+        start = time.monotonic()
+        with pytest.raises(RuntimeError, match=r"env worker 0 died \(exited with code 3\)"):
+            p.apply(exit_now, [(3,)], indices=[0])
+        with pytest.raises(RuntimeError, match="env worker 0 died"):
+            p.step(actions(np.random.default_rng(0), 2))
+        assert time.monotonic() - start < 10
+        assert len(p.step(actions(np.random.default_rng(0), 1), indices=[1])) == 1
+    finally:
+        p.close()
+        p.close()  # idempotent
+    assert p.closed and not any(proc.is_alive() for proc in p._procs)
+    with pytest.raises(RuntimeError, match="closed"):
+        p.reset([0, 1])
+
+
+SCRIPT = """
+import functools, sys, time
+sys.path.insert(0, {tests!r})
+from test_vector_pool import explore_env
+from tacex_dsrl.vector import EnvPool
+
+if __name__ == "__main__":
+    pool = EnvPool(explore_env, 2)
+    print(" ".join(str(p.pid) for p in pool._procs), flush=True)
+    time.sleep(60)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ")[1][0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.slow
+def test_workers_do_not_outlive_a_killed_parent(tmp_path):
+    script = tmp_path / "parent.py"
+    script.write_text(textwrap.dedent(SCRIPT.format(tests=os.path.dirname(__file__))))
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True, cwd=os.getcwd())
+    try:
+        pids = [int(p) for p in parent.stdout.readline().split()]
+        assert len(pids) == 2 and all(_alive(p) for p in pids)
+        parent.kill()
+        parent.wait(10)
+        deadline = time.monotonic() + 20
+        while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(_alive(p) for p in pids)
+    finally:
+        parent.kill()
