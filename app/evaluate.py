@@ -20,6 +20,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -51,10 +52,12 @@ class EvalRequest:
         camera_map: ``--camera-map`` text, ``FEATURE=CAMERA,...`` (``policies.cameras.parse_camera_map``).
         tactile_noise: ``--tactile-noise`` spec (``tasks.tactile_noise.parse_noise_spec``); None: a clean sensor.
         max_contact_force: ``--max-contact-force`` cap in newtons (``tasks.safety.ForceCap``); None: no cap.
+        num_envs: Episodes run at a time, each env in its own worker process (``tacex_dsrl.vector.EnvPool``),
+            their queries decoded in one batch; the results are those of one env. A steerable policy only, no video.
 
     Raises:
-        UserError: A non-positive episode length or image size, a bad camera map, noise spec or
-            force cap, or a video with ``task="all"``.
+        UserError: A non-positive episode length, image size or env count, a bad camera map, noise spec or
+            force cap, or a video with ``task="all"`` or with more than one env.
     """
 
     policy: str
@@ -71,9 +74,17 @@ class EvalRequest:
     camera_map: str | None = None
     tactile_noise: str | None = None
     max_contact_force: float | None = None
+    num_envs: int = 1
 
     def __post_init__(self) -> None:
         from policies.cameras import parse_camera_map
+
+        if not isinstance(self.num_envs, int) or self.num_envs < 1:
+            raise UserError(f"--num-envs must be an integer >= 1 (episodes run at a time), got {self.num_envs!r}")
+        if self.num_envs > 1 and self.video is not None:
+            raise UserError(
+                f"--video records one episode in this process; drop --video or pass --num-envs 1, not {self.num_envs}"
+            )
 
         for name in ("max_episode_steps", "image_size"):
             value = getattr(self, name)
@@ -128,6 +139,74 @@ def robust_env(env, tactile_noise: str | None, max_contact_force: float | None, 
 
     env = wrap_force_cap(wrap_tactile_noise(env, tactile_noise, seed=seed), max_contact_force)
     return env, (env if isinstance(env, ForceCap) else None)
+
+
+def chunk_env(
+    index: int,
+    task: str,
+    image_size: int,
+    max_episode_steps: int | None,
+    tactile_noise: str | None,
+    max_contact_force: float | None,
+    seed: int,
+):
+    """Env ``index`` of an ``EnvPool`` for ``--num-envs``: the task env that one-env runs build, as a ``ChunkRunner``.
+
+    Every worker builds the same env (the same ``seed``); its episodes differ by their reset seeds,
+    which the caller gives each (evaluation: ``seed + episode``; training: ``dsrl.episode_seed``).
+
+    Args:
+        index: The worker's index (the env is the same for all).
+        task: ``"libero_90/<id>"``.
+        image_size: Camera size.
+        max_episode_steps: Truncation (None: the task's).
+        tactile_noise: Canonical ``--tactile-noise`` spec or None.
+        max_contact_force: ``--max-contact-force`` or None.
+        seed: Seed of the env and the noise stream when a reset gets none.
+    """
+    import tasks
+    from tacex_dsrl.rollout import ChunkRunner
+
+    kwargs = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
+    env = tasks.make_env(task, tactile=True, image_size=image_size, seed=seed, **kwargs)
+    try:
+        env, _ = robust_env(env, tactile_noise, max_contact_force, seed)
+    except Exception:
+        env.close()
+        raise
+    return ChunkRunner(env)
+
+
+def open_pool(n: int, **env_args):
+    """An ``EnvPool`` of ``n`` workers, worker i holding ``chunk_env(i, **env_args)``.
+
+    Raises:
+        UserError: A worker refused its env with one sentence (a bad task, noise spec or cap).
+    """
+    import functools
+
+    from tacex_dsrl.vector import EnvPool
+
+    return EnvPool(functools.partial(chunk_env, **env_args), n)
+
+
+def pool_safety(pool) -> dict:
+    """The ``ForceCap.stats`` of every worker's env as one (episodes and their peaks in worker order)."""
+    parts = pool.call("stats")
+    peaks = [p for part in parts for p in part["peak_force"]]
+    steps = sum(part["steps"] for part in parts)
+    interventions = sum(part["interventions"] for part in parts)
+    return {
+        **{k: parts[0][k] for k in ("max_force", "max_taxel_force", "enforced")},
+        "episodes": sum(part["episodes"] for part in parts),
+        "steps": steps,
+        "interventions": interventions,
+        "violations": sum(part["violations"] for part in parts),
+        "intervention_rate": interventions / steps if steps else 0.0,
+        "peak_force": peaks,
+        "peak_force_max": max(peaks, default=0.0),
+        "peak_force_mean": float(np.mean(peaks)) if peaks else 0.0,
+    }
 
 
 def output_path(req: EvalRequest) -> Path:
@@ -295,7 +374,7 @@ def load(req: EvalRequest):
             that cannot be steered (before any env is built).
         FileNotFoundError: The policy or steering head cannot be found or downloaded.
     """
-    from policies.evaluation import check_head
+    from policies.evaluation import check_head, check_num_envs
     from policies.runner import load_policy
     from policies.steering_head import SteeringHead
 
@@ -304,6 +383,7 @@ def load(req: EvalRequest):
         head = None if req.steering_head is None else SteeringHead.from_pretrained(req.steering_head, device=device)
         policy = load_policy(req.policy, device=device, tokenizer=req.tokenizer, camera_map=req.camera_map)
     check_head(policy, head)
+    check_num_envs(policy, req.num_envs)
     return policy, head
 
 
@@ -333,6 +413,9 @@ def evaluate_loaded(
     with user_input():
         name = f"libero_90/{tasks.parse_task_name(task)}"
         size = req.image_size or decoder_image_size(policy)
+    if req.num_envs > 1:
+        return _evaluate_pooled(policy, head, name, req, size, noise, cap)
+    with user_input():
         kwargs = {} if req.max_episode_steps is None else {"max_episode_steps": req.max_episode_steps}
         env = tasks.make_env(name, tactile=True, image_size=size, seed=req.cfg.seed, **kwargs)
         try:
@@ -353,6 +436,33 @@ def evaluate_loaded(
     extra = {"camera_map": req.camera_map, "tactile_noise": noise, "max_contact_force": cap}
     if force_cap is not None:
         extra["safety"] = force_cap.stats()
+    return summary, extra
+
+
+def _evaluate_pooled(
+    policy, head, name: str, req: EvalRequest, size: int, noise: str | None, cap: float | None
+) -> tuple[EvalSummary, dict]:
+    """``evaluate_loaded`` on ``req.num_envs`` envs in worker processes (the same summary and extras)."""
+    from policies.evaluation import check_num_envs
+
+    check_num_envs(policy, req.num_envs)
+    with user_input():
+        pool = open_pool(
+            req.num_envs,
+            task=name,
+            image_size=size,
+            max_episode_steps=req.max_episode_steps,
+            tactile_noise=noise,
+            max_contact_force=cap,
+            seed=req.cfg.seed,
+        )
+    try:
+        summary = evaluate(policy, pool, req.cfg, head, None, task=name)
+        extra: dict[str, Any] = {"camera_map": req.camera_map, "tactile_noise": noise, "max_contact_force": cap}
+        if cap is not None:
+            extra["safety"] = pool_safety(pool)
+    finally:
+        pool.close()
     return summary, extra
 
 

@@ -19,6 +19,11 @@ config) before anything is written, loads the frozen VLA and the task, runs
 ``--tactile-noise`` and ``--max-contact-force`` are part of the run's identity
 (``config.json``'s ``request``), so resuming with another spec or cap is refused.
 
+``DSRLConfig.num_envs`` N > 1 (``--num-envs``, SAC-family variants) builds the
+task in N worker processes (``app.evaluate.open_pool``) that feed the one
+replay buffer in episode rounds; N is part of the run's identity (a run written
+before the field existed resumes as N = 1).
+
 ``--variant dsrl-ppo`` and ``--variant dppo`` (``app.ppo.PPO_VARIANTS``) run PPO
 over the noise space, or DPPO through the VLA's denoising chain, instead
 (``app.ppo``, ``tacex_dsrl.ppo_train.run_on_policy``) into the same layout: their
@@ -36,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from app import ppo
-from app.evaluate import check_robustness, decoder_image_size, resolve_device, robust_env
+from app.evaluate import check_robustness, decoder_image_size, open_pool, pool_safety, resolve_device, robust_env
 from policies.dsrl import EXPLORE_STEPS, VARIANTS, make_variant
 from policies.noise import KINDS as NOISE_KINDS
 from tacex_dsrl.checkpoint import atomic_write
@@ -176,7 +181,7 @@ def check_run_dir(out: Path, config: dict[str, Any], resume: bool) -> Path | Non
             f"--resume {str(out)!r}: its config.json is not valid JSON; restore it or start a new --out"
         ) from None
     ours = json.loads(json.dumps(config))
-    diffs = sorted(_diff(_without_removed_fields(theirs), _without_removed_fields(ours)))
+    diffs = sorted(_diff(_with_added_fields(_without_removed_fields(theirs), ours), _without_removed_fields(ours)))
     steps, saved_steps = ours["run"]["total_env_steps"], (theirs.get("run") or {}).get("total_env_steps")
     if "run.total_env_steps" in diffs and isinstance(saved_steps, int) and steps > saved_steps:
         diffs.remove("run.total_env_steps")  # extending the run
@@ -204,6 +209,14 @@ def _without_removed_fields(config: Any) -> Any:
         return config
     encoder = {k: v for k, v in learner["encoder"].items() if k not in REMOVED_FIELDS["EncoderConfig"]}
     return {**config, "learner": {**learner, "encoder": encoder}}
+
+
+def _with_added_fields(config: Any, ours: dict[str, Any]) -> Any:
+    """A saved config with the run fields added since it was written at their defaults (``num_envs``: 1)."""
+    run = config.get("run") if isinstance(config, dict) else None
+    if not isinstance(run, dict) or "num_envs" in run or "num_envs" not in (ours.get("run") or {}):
+        return config
+    return {**config, "run": {**run, "num_envs": DSRLConfig.num_envs}}
 
 
 def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
@@ -238,6 +251,11 @@ def train(
 
     out = run_dir(req, cfg)
     is_ppo = req.variant in ppo.PPO_VARIANTS
+    if is_ppo and cfg.num_envs > 1:
+        raise UserError(
+            f"--num-envs {cfg.num_envs} runs the SAC-family variants; {req.variant} collects its on-policy "
+            "rollouts in one env, so pass --num-envs 1"
+        )
     with user_input():  # everything the request names is checked here, before anything is written
         cfg = dataclasses.replace(cfg, device=resolve_device(cfg.device))
         config = resolved_config(req, learner_cfg, cfg)
@@ -253,18 +271,24 @@ def train(
         decoder = load_decoder(req.policy, device=cfg.device, tokenizer=req.tokenizer)
         noise_space = decoder.noise_space(req.noise, magnitude)
         dppo = ppo.dppo_decoder(decoder, settings) if is_ppo else None  # dppo: its denoising chain, checked now
-        kwargs = {} if req.max_episode_steps is None else {"max_episode_steps": req.max_episode_steps}
-        env = tasks.make_env(
-            config["request"]["task"], tactile=True, image_size=decoder_image_size(decoder), seed=cfg.seed, **kwargs
-        )
-        try:
-            env, force_cap = robust_env(
-                env, config["request"]["tactile_noise"], config["request"]["max_contact_force"], cfg.seed
+        if cfg.num_envs > 1:
+            env, force_cap = _open_pool(config, decoder, cfg, req.max_episode_steps), None
+        else:
+            kwargs = {} if req.max_episode_steps is None else {"max_episode_steps": req.max_episode_steps}
+            env = tasks.make_env(
+                config["request"]["task"], tactile=True, image_size=decoder_image_size(decoder), seed=cfg.seed, **kwargs
             )
-        except Exception:
-            env.close()
-            raise
-    decoder.instruction = env.unwrapped.task_description
+            try:
+                env, force_cap = robust_env(
+                    env, config["request"]["tactile_noise"], config["request"]["max_contact_force"], cfg.seed
+                )
+            except Exception:
+                env.close()
+                raise
+    if cfg.num_envs > 1:
+        decoder.instruction = env.call("get_attr", [("task_description",)], indices=[0])[0]
+    else:
+        decoder.instruction = env.unwrapped.task_description
     out.mkdir(parents=True, exist_ok=True)
     if not req.resume or json.loads((out / "config.json").read_text()) != json.loads(json.dumps(config)):
         atomic_write(out / "config.json", lambda tmp: Path(tmp).write_text(json.dumps(config, indent=2)))
@@ -275,17 +299,34 @@ def train(
             learner, state = train_dsrl(
                 env, decoder, noise_space, variant, sac_cfg, cfg, out, checkpoint or False, progress
             )
+        safety = pool_safety(env) if cfg.num_envs > 1 and config["request"]["max_contact_force"] else None
     finally:
         env.close()
     summary = run_summary(state, cfg.total_env_steps)
     if force_cap is not None:
         summary["safety"] = force_cap.stats()
+    elif safety is not None:
+        summary["safety"] = safety
     if is_ppo:
         ppo.save_outputs(learner, noise_space, out, config, state, dppo)
     else:
         save_head(learner, noise_space, sac_cfg, out / "steering_head", config, state)
     atomic_write(out / "summary.json", lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2)))
     return summary
+
+
+def _open_pool(config: dict[str, Any], decoder, cfg: DSRLConfig, max_episode_steps: int | None):
+    """The ``cfg.num_envs`` training envs in worker processes, built as the one-env run builds its env."""
+    request = config["request"]
+    return open_pool(
+        cfg.num_envs,
+        task=request["task"],
+        image_size=decoder_image_size(decoder),
+        max_episode_steps=max_episode_steps,
+        tactile_noise=request["tactile_noise"],
+        max_contact_force=request["max_contact_force"],
+        seed=cfg.seed,
+    )
 
 
 def save_head(learner, noise_space, learner_cfg: LearnerConfig, directory: Path, config: dict, state) -> Path:

@@ -71,6 +71,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--overwrite", action="store_true", help="replace an existing summary or video")
     parser.add_argument(
+        "--num-envs",
+        type=int,
+        default=1,
+        metavar="N",
+        help="episodes at a time, each env in its own worker process, their queries decoded in one batch "
+        "(steerable policies; the results are those of one env) (default: 1)",
+    )
+    parser.add_argument(
         "--camera-map",
         default=None,
         metavar="FEATURE=CAMERA,...",
@@ -135,6 +143,7 @@ def request_from_args(args: argparse.Namespace):
         camera_map=args.camera_map,
         tactile_noise=args.tactile_noise,
         max_contact_force=args.max_contact_force,
+        num_envs=args.num_envs,
     )
 
 

@@ -101,6 +101,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="torch device: auto (CUDA when available, else cpu), cpu, cuda, cuda:N (default: auto)",
     )
     parser.add_argument("--tokenizer", default=None, help="local tokenizer directory for the VLA (offline use)")
+    parser.add_argument(
+        "--num-envs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="SAC-family variants: envs stepped in parallel, each in its own worker process, in episode rounds; "
+        "their queries decoded in one batch, the chunks run while the learner updates "
+        f"(default: {DSRLConfig.num_envs})",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_robustness_arguments(parser)
 
@@ -176,6 +185,7 @@ def request_from_args(args: argparse.Namespace):
                 ("eval_every", args.eval_every),
                 ("eval_episodes", args.eval_episodes),
                 ("seed", args.seed),
+                ("num_envs", args.num_envs),
             ]
         ),
         device=args.device,

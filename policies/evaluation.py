@@ -4,8 +4,11 @@ Each policy query decodes one action chunk and executes its first
 ``query_frequency`` actions (paper: 20); cameras render only for the
 observation of the next query (``env.request_images()``), which is all the
 VLA and the steering head read. Without a steering head the noise is the base
-policy's own i.i.d. standard Gaussian; with one it is the head's deterministic
-(squashed-mean) noise.
+policy's own i.i.d. standard Gaussian, drawn from a generator of each episode's
+own (``rollout.episode_generator(seed, i)``); with one it is the head's
+deterministic (squashed-mean) noise. So an episode's result depends on its
+index and nothing else, and N episodes at a time in an ``EnvPool``
+(``--num-envs N``, one batched decode per query) give the results one env gives.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from policies.steering_head import SteeringHead
 from policies.vla import VLADecoder
 from tacex_dsrl import rollout
 from tacex_dsrl.errors import UserError
-from tacex_dsrl.rollout import ChunkedEnv, ImagesOnDemandEnv
+from tacex_dsrl.rollout import ChunkedEnv, ChunkedEnvPool, ImagesOnDemandEnv, episode_generator, stack_observations
 from tacex_dsrl.summary import success_stderr
 
 
@@ -124,7 +127,8 @@ def evaluate(
 
     Args:
         decoder: The frozen policy; its instruction is set from the env's.
-        env: A tactile LIBERO env (``tasks.make_env``), images rendered on request.
+        env: A tactile LIBERO env (``tasks.make_env``), images rendered on request; or an ``EnvPool`` of
+            ``rollout.ChunkRunner`` envs (a steerable policy only; ``num_envs`` episodes at a time, no video).
         cfg: Episodes, seed, query frequency, which episode to record and at what size.
         head: Steering head choosing the noise; None for Gaussian noise.
         frames: If given, the recorded episode's upright agent-view frames are appended.
@@ -132,9 +136,13 @@ def evaluate(
 
     Raises:
         UserError: A steering head with a policy that cannot be steered, a chunk
-            shorter than ``query_frequency``, or a head whose noise space does not fit the decoder.
+            shorter than ``query_frequency``, a head whose noise space does not fit the decoder, or a
+            pool with a policy that cannot batch its queries or with ``frames``.
     """
     check_head(decoder, head)
+    pooled = hasattr(env, "call_async")
+    if pooled:
+        check_num_envs(decoder, env.n, frames is not None)
     # isinstance, not ``decoder.steerable``, so the checker knows which class each branch has (the same test:
     # steerable is True on VLADecoder and False on PolicyRunner, class constants)
     if isinstance(decoder, VLADecoder) and decoder.chunk_size < cfg.query_frequency:
@@ -142,13 +150,15 @@ def evaluate(
             f"query_frequency {cfg.query_frequency} exceeds the policy's action chunk of {decoder.chunk_size}; "
             f"pass a query frequency of at most {decoder.chunk_size}"
         )
+    if pooled and isinstance(decoder, VLADecoder):
+        return _summary(decoder, head, cfg, task, *_evaluate_pool(decoder, env, cfg, head))
     decoder.instruction = getattr(env.unwrapped, "task_description", decoder.instruction)
     act: Callable[[Any], Any]
     stepper: ChunkedEnv | ImagesOnDemandEnv
+    generator: list[torch.Generator] = []  # the running episode's
     if isinstance(decoder, VLADecoder):
-        generator = torch.Generator().manual_seed(cfg.seed)
         if head is None:
-            act = lambda obs: decoder.sample_noise(1, generator)  # noqa: E731
+            act = lambda obs: decoder.sample_noise(1, generator[0])  # noqa: E731
         else:
             act = lambda obs: head.noise(head.observation(obs))  # noqa: E731
         stepper = ChunkedEnv(env, decoder, cfg.query_frequency)
@@ -156,11 +166,41 @@ def evaluate(
         act, stepper = decoder.act, ImagesOnDemandEnv(env, decoder.needs_fresh_images, on_reset=decoder.reset)
 
     def before_episode(i: int) -> None:
+        generator[:] = [episode_generator(cfg.seed, i)]
         recording = frames is not None and cfg.video_episode == i
         stepper.recorder = frame_recorder(frames, cfg.video_size) if recording and frames is not None else None
 
     start = time.perf_counter()
     stats = rollout.evaluate(stepper, act, cfg.episodes, cfg.seed, before_episode)
+    return _summary(decoder, head, cfg, task, stats, time.perf_counter() - start)
+
+
+def _evaluate_pool(
+    decoder: VLADecoder, pool: Any, cfg: EvalConfig, head: SteeringHead | None
+) -> tuple[list[rollout.EpisodeStats], float]:
+    """The episodes of ``evaluate`` on a pool, N at a time, one batched decode (and head call) per query."""
+    venv = ChunkedEnvPool(pool, decoder, cfg.query_frequency)
+    decoder.instruction = venv.get_attr("task_description") or decoder.instruction
+    generators = [episode_generator(cfg.seed, i) for i in range(cfg.episodes)]
+
+    def act(observations: list, episodes: list[int]) -> torch.Tensor:
+        if head is None:
+            return torch.cat([decoder.sample_noise(1, generators[i]) for i in episodes])
+        return head.noise(head.observation(stack_observations(observations)))
+
+    start = time.perf_counter()
+    stats = rollout.evaluate_pool(venv, act, cfg.episodes, cfg.seed)
+    return stats, time.perf_counter() - start
+
+
+def _summary(
+    decoder: VLADecoder | PolicyRunner,
+    head: SteeringHead | None,
+    cfg: EvalConfig,
+    task: str,
+    stats: list[rollout.EpisodeStats],
+    seconds: float,
+) -> EvalSummary:
     results = [EpisodeResult(s.success, s.steps, s.episode_return, s.reset_info.get("init_state_id")) for s in stats]
     successes = sum(r.success for r in results)
     return EvalSummary(
@@ -173,9 +213,36 @@ def evaluate(
         success_stderr=success_stderr(successes, cfg.episodes),
         seed=cfg.seed,
         query_frequency=cfg.query_frequency if decoder.steerable else decoder.n_action_steps,
-        seconds=time.perf_counter() - start,
+        seconds=seconds,
         results=results,
     )
+
+
+def check_num_envs(policy: VLADecoder | PolicyRunner, num_envs: int, video: bool = False) -> None:
+    """Refuses ``num_envs`` > 1 where the envs' queries cannot be one batch: a ``select_action`` policy, or a video.
+
+    Args:
+        policy: The loaded policy.
+        num_envs: Envs asked for.
+        video: Whether an episode is to be recorded.
+
+    Raises:
+        UserError: One sentence naming what was wrong and what is accepted.
+    """
+    if num_envs < 1:
+        raise UserError(f"--num-envs must be >= 1, got {num_envs}")
+    if num_envs == 1:
+        return
+    if not isinstance(policy, VLADecoder):
+        raise UserError(
+            f"--num-envs {num_envs} decodes the envs' queries in one batch, which needs a policy that starts from "
+            f"noise (pi0, pi05, smolvla, DDIM diffusion); policy {policy.name!r} ({policy.policy_type}) acts through "
+            "its own select_action one env at a time, so pass --num-envs 1"
+        )
+    if video:
+        raise UserError(
+            f"--video records one episode in this process; drop --video or pass --num-envs 1, not {num_envs}"
+        )
 
 
 def check_head(policy: VLADecoder | PolicyRunner, head: SteeringHead | None) -> None:

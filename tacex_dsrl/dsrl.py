@@ -14,6 +14,14 @@ next step), a decoder with ``decode(observation, noise)``, a noise space with
 ``dim`` and ``to_noise(w)``, and a variant (``DSRLVariant``) that builds the
 learner and shapes rewards.
 
+With ``DSRLConfig.num_envs`` N > 1 the env is an ``EnvPool`` of N
+``ChunkRunner`` workers: the N queries of a step are decoded in one batched
+call, the chunks run in the workers while the learner runs its updates, and
+training goes in episode rounds (N episodes start together; an env whose
+episode ends early waits for the round), so every checkpoint, taken at a round
+end, has all envs between episodes and a resumed N-env run repeats its
+uninterrupted twin.
+
 Checkpoints are taken at episode boundaries, so a resumed run restarts from
 an env reset with the seed the uninterrupted run would use, and reproduces
 it: every random stream (torch, the warm-up sampler, the replay sampler) is
@@ -34,7 +42,7 @@ import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -52,7 +60,20 @@ from tacex_dsrl.config import LearnerConfig
 from tacex_dsrl.errors import UserError
 from tacex_dsrl.learner import SACLearner
 from tacex_dsrl.replay import ReplayBuffer, chunk_return
-from tacex_dsrl.rollout import ChunkedEnv, Collector, Counters, Transition, evaluate, steering_noise, success_rate
+from tacex_dsrl.rollout import (
+    ChunkedEnv,
+    ChunkedEnvPool,
+    Collector,
+    Counters,
+    Transition,
+    VectorCollector,
+    episode_generator,
+    evaluate,
+    evaluate_pool,
+    stack_observations,
+    steering_noise,
+    success_rate,
+)
 from tacex_dsrl.summary import final_return, normalized_auc, success_stderr
 from tacex_dsrl.types import Batch, Observation, ObservationSpec
 
@@ -96,6 +117,9 @@ class DSRLConfig:
             each draw from their own stream of it (``seed_stream``).
         device: Torch device of the learner.
         eval_seed: First reset seed of the evaluation episodes (fixed across evaluations).
+        num_envs: Envs stepped in parallel (an ``EnvPool`` of this many workers when > 1), in episode rounds:
+            training episodes ``k * num_envs + j`` run together, env j running the j-th; evaluations run
+            ``num_envs`` episodes at a time.
     """
 
     total_env_steps: int = 500_000
@@ -107,8 +131,11 @@ class DSRLConfig:
     seed: int = 0
     device: str = "cpu"
     eval_seed: int = 2_000_000_000  # above the training episode seeds, all below TRAIN_SEEDS
+    num_envs: int = 1
 
     def __post_init__(self) -> None:
+        if not isinstance(self.num_envs, int) or self.num_envs < 1:
+            raise UserError(f"--num-envs must be an integer >= 1 (envs stepped in parallel), got {self.num_envs!r}")
         counts = {
             "total_env_steps": self.total_env_steps,
             "eval_every": self.eval_every,
@@ -165,14 +192,27 @@ def episode_seed(seed: int, episode: int) -> int:
 def evaluate_base(env, decoder, noise_space, episodes: int, seed: int, query_frequency: int) -> dict:
     """Success rate of the unsteered base policy: i.i.d. standard Gaussian noise per chunk.
 
+    One env draws all episodes' noise from one generator seeded ``seed``; an
+    ``EnvPool`` (episodes run N at a time) gives each episode its own
+    (``rollout.episode_generator``).
+
     Args:
-        env: The env.
+        env: The env, or an ``EnvPool`` of ``ChunkRunner`` envs.
         decoder: The frozen VLA.
         noise_space: Gives the noise shape.
         episodes: Number of episodes; episode i resets with seed + i, as in ``evaluate_steering``.
         seed: First reset seed.
         query_frequency: Actions executed per chunk.
     """
+    if is_pool(env):
+        shape = noise_space.noise_shape
+
+        def per_episode(observations: list, indices: list[int]) -> torch.Tensor:
+            return torch.cat([torch.randn(1, *shape, generator=generators[i]) for i in indices])
+
+        generators = [episode_generator(seed, i) for i in range(episodes)]
+        stats = evaluate_pool(ChunkedEnvPool(env, decoder, query_frequency), per_episode, episodes, seed)
+        return _rate(stats, episodes)
     generator = torch.Generator().manual_seed(seed)
     gaussian = lambda obs: torch.randn(1, *noise_space.noise_shape, generator=generator)  # noqa: E731
     return _success_rate(ChunkedEnv(env, decoder, query_frequency), gaussian, episodes, seed)
@@ -200,7 +240,7 @@ def evaluate_steering(
     """Success rate of deterministic steering over ``episodes`` episodes.
 
     Args:
-        env: The env.
+        env: The env, or an ``EnvPool`` of ``ChunkRunner`` envs (episodes N at a time, one batched act per query).
         decoder: The frozen VLA.
         noise_space: The steering action space.
         learner: Its actor's mean picks w.
@@ -213,11 +253,22 @@ def evaluate_steering(
     def steer(obs: dict) -> torch.Tensor:
         return noise_space.to_noise(learner.act(spec.observation(obs, learner.device), deterministic=True).cpu())
 
+    if is_pool(env):
+        batched = lambda observations, indices: steer(stack_observations(observations))  # noqa: E731
+        return _rate(evaluate_pool(ChunkedEnvPool(env, decoder, query_frequency), batched, episodes, seed), episodes)
     return _success_rate(ChunkedEnv(env, decoder, query_frequency), steer, episodes, seed)
 
 
+def is_pool(env) -> bool:
+    """Whether ``env`` is an ``EnvPool`` (N envs in workers) rather than one env."""
+    return hasattr(env, "call_async") and hasattr(env, "n")
+
+
 def _success_rate(env: ChunkedEnv, choose_noise, episodes: int, seed: int) -> dict:
-    stats = evaluate(env, choose_noise, episodes, seed)
+    return _rate(evaluate(env, choose_noise, episodes, seed), episodes)
+
+
+def _rate(stats, episodes: int) -> dict:
     wins = sum(s.success for s in stats)
     return {"success_rate": success_rate(stats), "success_stderr": success_stderr(wins, episodes), "episodes": episodes}
 
@@ -417,8 +468,9 @@ def train_dsrl(
     """Runs (or resumes) online diffusion steering; returns the learner and final counters.
 
     Args:
-        env: The task env (see the module docstring).
-        decoder: The frozen VLA.
+        env: The task env (see the module docstring); with ``cfg.num_envs`` N > 1 an ``EnvPool`` of N
+            ``rollout.ChunkRunner`` envs (the caller closes it).
+        decoder: The frozen VLA (batched ``decode`` for N > 1).
         noise_space: Steering action space (``dim``, ``to_noise``, ``magnitude``).
         variant: The steering method.
         learner_cfg: Learner configuration (paper defaults).
@@ -431,14 +483,22 @@ def train_dsrl(
 
     Raises:
         TrainingDiverged: A loss became NaN or Inf.
-        UserError: ``resume`` and no checkpoint of the run passes its check.
+        UserError: ``resume`` and no checkpoint of the run passes its check, or ``env`` is not what
+            ``cfg.num_envs`` asks for.
     """
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
 
     run, tcfg = RunDir(run_dir), learner_cfg.train
+    pooled = cfg.num_envs > 1
+    if pooled != is_pool(env) or (pooled and env.n != cfg.num_envs):
+        got = f"an EnvPool of {env.n}" if is_pool(env) else "one env"
+        raise UserError(f"train_dsrl with num_envs={cfg.num_envs} needs {_env_kind(cfg.num_envs)}, got {got}")
     run.path.mkdir(parents=True, exist_ok=True)
-    obs0, _ = env.reset(seed=episode_seed(cfg.seed, 0))  # only the shapes are read
+    if pooled:  # only the shapes are read
+        obs0 = env.reset([episode_seed(cfg.seed, 0)], indices=[0])[0][0]
+    else:
+        obs0, _ = env.reset(seed=episode_seed(cfg.seed, 0))
     tactile_shape = tuple(obs0["tactile"].shape) if "tactile" in obs0 else None
     spec = variant.spec(cfg.image_size, int(np.asarray(obs0["state"]).shape[0]), tactile_shape)
     torch.manual_seed(cfg.seed)
@@ -454,10 +514,9 @@ def train_dsrl(
     if cfg.eval_episodes and state.base is None:
         state.base = evaluate_base(env, decoder, noise_space, cfg.eval_episodes, cfg.eval_seed, tcfg.query_frequency)
         run.log({**state.base, "env_step": 0, "kind": "base"})
-    collector = Collector(
-        ChunkedEnv(env, decoder, tcfg.query_frequency, steering_noise(noise_space)),
-        buffer,
-        tcfg,
+    collect: dict[str, Any] = dict(
+        buffer=buffer,
+        schedule=tcfg,
         warmup=lambda obs, first: (noise_space.magnitude * np.tanh(rng.standard_normal(noise_space.dim))).astype(
             np.float32
         ),
@@ -468,6 +527,12 @@ def train_dsrl(
         on_update=lambda info: check_finite(info, state.env_step, run),
         counters=state,
     )
+    to_noise = steering_noise(noise_space)
+    collector: Collector | VectorCollector
+    if pooled:
+        collector = VectorCollector(ChunkedEnvPool(env, decoder, tcfg.query_frequency, to_noise), **collect)
+    else:
+        collector = Collector(ChunkedEnv(env, decoder, tcfg.query_frequency, to_noise), **collect)
     writer = SummaryWriter(str(run.path / "tensorboard"), purge_step=state.env_step if ckpt else None)
     bar = tqdm(total=cfg.total_env_steps, initial=state.env_step, disable=not progress, unit="step", dynamic_ncols=True)
     start, start_step = time.perf_counter(), state.env_step
@@ -481,16 +546,20 @@ def train_dsrl(
     # holds it and a resumed run never evaluates (and logs) the same step twice.
     evaluate_if_due()
     while state.env_step < cfg.total_env_steps:
-        ep_return, ep_success = train_episode(collector, state, cfg, writer, bar)
-        run.log(
-            {
-                "kind": "episode",
-                "env_step": state.env_step,
-                "episode": state.episode,
-                "return": ep_return,
-                "is_success": ep_success,
-            }
-        )
+        if isinstance(collector, VectorCollector):
+            for record in train_round(collector, state, cfg, writer, bar):
+                run.log(record)
+        else:
+            ep_return, ep_success = train_episode(collector, state, cfg, writer, bar)
+            run.log(
+                {
+                    "kind": "episode",
+                    "env_step": state.env_step,
+                    "episode": state.episode,
+                    "return": ep_return,
+                    "is_success": ep_success,
+                }
+            )
         last = state.evals[-1]["success_rate"] if state.evals else float("nan")
         bar.set_postfix(
             steps_per_s=f"{(state.env_step - start_step) / (time.perf_counter() - start):.1f}", success=f"{last:.2f}"
@@ -562,6 +631,57 @@ def train_episode(collector: Collector, state: RunState, cfg: DSRLConfig, writer
             break
     state.episode += 1
     return collector.episode_return, bool(info.get("is_success", False))
+
+
+def train_round(collector: VectorCollector, state: RunState, cfg: DSRLConfig, writer, bar) -> list[dict]:
+    """One round of N training episodes: env j runs episode ``state.episode + j``; all of them end before it returns.
+
+    An env whose episode ends early waits for the others; the episodes still
+    running are cut short (without a terminal flag) once the run's
+    ``total_env_steps`` are reached. The updates the round's transitions earned
+    all run before it returns, so a checkpoint after it holds none pending.
+
+    Returns:
+        The episodes' ``metrics.jsonl`` records (``env_step``: the run's env steps when it ended;
+        ``episode``: its number, counted from 1; ``env``: j), in the order they ended.
+    """
+    n = collector.env.n
+    collector.reset([episode_seed(cfg.seed, state.episode + j) for j in range(n)])
+    infos: list[dict] = [{} for _ in range(n)]
+    ended: list[tuple[int, int]] = []  # (env, env_step at its end)
+    while collector.active and state.env_step < cfg.total_env_steps:
+        updates = state.updates
+        for j, t, env_step in collector.step():
+            bar.update(t.env_steps)
+            infos[j] = t.info
+            if t.done:
+                ended.append((j, env_step))
+        if state.updates > updates:
+            for key, value in collector.info.items():
+                writer.add_scalar(key, value, state.env_step)
+    ended += [(j, state.env_step) for j in collector.active]  # cut at total_env_steps
+    updates = state.updates
+    collector.end_round()
+    if state.updates > updates:
+        for key, value in collector.info.items():
+            writer.add_scalar(key, value, state.env_step)
+    records = [
+        {
+            "kind": "episode",
+            "env_step": env_step,
+            "episode": state.episode + j + 1,
+            "env": j,
+            "return": collector.episode_return[j],
+            "is_success": bool(infos[j].get("is_success", False)),
+        }
+        for j, env_step in ended
+    ]
+    state.episode += n
+    return records
+
+
+def _env_kind(num_envs: int) -> str:
+    return "one env" if num_envs == 1 else f"an EnvPool of {num_envs} ChunkRunner envs"
 
 
 def run_summary(state: RunState, total_env_steps: int) -> dict:

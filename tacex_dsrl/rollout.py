@@ -22,7 +22,7 @@ transition is followed by ``utd`` updates.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,15 +36,85 @@ from tacex_dsrl.types import Batch
 Recorder = Callable[[Any, dict], None]  # (env, obs) -> None, called after the reset and after every env step
 
 
+class ChunkRunner:
+    """Runs whole action chunks on one env: what ``ChunkedEnv`` executes, and what an ``EnvPool`` worker holds.
+
+    ``run_chunk(actions)`` runs the actions one env step each; cameras render only
+    for the chunk's last step (``env.unwrapped.request_images()``), and after a
+    step that ends the episode early (``render_images``), so the returned
+    observation always holds the chunk's final frame. Decoding stays with the
+    caller (the parent process of a pool), so N envs' chunks can come from one
+    batched decode.
+
+    Args:
+        env: The task env (dict observations; ``request_images`` / ``render_images`` on ``unwrapped`` if it renders
+            on request).
+        recorder: Called with (env, obs) after the reset and every env step, with images rendered every step
+            (a video); None records nothing. It can be set between episodes.
+    """
+
+    def __init__(self, env, recorder: Recorder | None = None) -> None:
+        self.env, self.recorder = env, recorder
+
+    @property
+    def unwrapped(self):
+        return self.env.unwrapped
+
+    def __getattr__(self, name: str):
+        if name == "env":
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    def get_attr(self, name: str, default: Any = None) -> Any:
+        """An attribute of the unwrapped env, or ``default`` (``EnvPool.call("get_attr", [(name,)])`` reads one)."""
+        return getattr(self.env.unwrapped, name, default)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        """Resets the env (its observation, with the images a reset renders, is the first query's)."""
+        obs, info = self.env.reset(seed=seed) if options is None else self.env.reset(seed=seed, options=options)
+        if self.recorder is not None:
+            self.recorder(self.env, obs)
+        return obs, info
+
+    def run_chunk(self, actions) -> tuple[dict, float, bool, bool, dict]:
+        """Runs ``actions`` (k, action_dim) until they are spent or the episode ends.
+
+        Args:
+            actions: The env actions of one chunk, already cut to the query frequency.
+
+        Returns:
+            (the last observation, summed reward, terminated, truncated, the last info with ``rewards``:
+            the per-env-step rewards, and ``images_fresh`` after an early end).
+        """
+        renders = hasattr(self.unwrapped, "request_images")
+        rewards: list[float] = []
+        obs: dict = {}
+        terminated, truncated, info = False, False, {}
+        for k, env_action in enumerate(actions):
+            if renders and (self.recorder is not None or k == len(actions) - 1):
+                self.unwrapped.request_images()
+            obs, reward, terminated, truncated, info = self.env.step(env_action)
+            rewards.append(float(reward))
+            if self.recorder is not None:
+                self.recorder(self.env, obs)
+            if terminated or truncated:
+                break
+        if len(rewards) < len(actions) and "image" in obs and hasattr(self.unwrapped, "render_images"):
+            obs, info = {**obs, **self.unwrapped.render_images()}, {**info, "images_fresh": True}
+        return obs, float(sum(rewards)), bool(terminated), bool(truncated), {**info, "rewards": rewards}
+
+    def close(self) -> None:
+        self.env.close()
+
+
 class ChunkedEnv:
     """An env whose step decodes one action chunk and executes its first ``query_frequency`` actions.
 
     The decoder reads the observation of the query (the reset's or the
-    previous chunk's last one). Cameras render only for that observation: images
-    are requested for the chunk's last step (``env.unwrapped.request_images()``),
-    and rendered after the step that ends an episode early, so the returned
-    observation always holds the chunk's final frame. ``info["rewards"]`` lists
-    the per-env-step rewards (the chunk transition's discount is gamma**len).
+    previous chunk's last one); a ``ChunkRunner`` executes the chunk (cameras
+    render only for the next query's observation, see there).
+    ``info["rewards"]`` lists the per-env-step rewards (the chunk transition's
+    discount is gamma**len).
 
     Args:
         env: The task env (dict observations; ``request_images`` / ``render_images`` on ``unwrapped`` if it renders
@@ -65,24 +135,30 @@ class ChunkedEnv:
         to_noise: Callable[[Any], torch.Tensor] | None = None,
         recorder: Recorder | None = None,
     ) -> None:
-        self.env, self.decoder, self.query_frequency = env, decoder, query_frequency
-        self.to_noise, self.recorder = to_noise, recorder
+        self.runner = ChunkRunner(env, recorder)
+        self.env, self.decoder, self.query_frequency, self.to_noise = env, decoder, query_frequency, to_noise
         self.obs: dict | None = None
+
+    @property
+    def recorder(self) -> Recorder | None:
+        return self.runner.recorder
+
+    @recorder.setter
+    def recorder(self, recorder: Recorder | None) -> None:
+        self.runner.recorder = recorder
 
     @property
     def unwrapped(self):
         return self.env.unwrapped
 
     def __getattr__(self, name: str):
-        if name == "env":
+        if name in ("env", "runner"):
             raise AttributeError(name)
         return getattr(self.env, name)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         """Resets the env (its observation, with the images a reset renders, is the first query's)."""
-        self.obs, info = self.env.reset(seed=seed) if options is None else self.env.reset(seed=seed, options=options)
-        if self.recorder is not None:
-            self.recorder(self.env, self.obs)
+        self.obs, info = self.runner.reset(seed=seed, options=options)
         return self.obs, info
 
     def step(self, action) -> tuple[dict, float, bool, bool, dict]:
@@ -91,26 +167,106 @@ class ChunkedEnv:
             raise RuntimeError("ChunkedEnv.step needs an observation: call reset() first")
         noise = action if self.to_noise is None else self.to_noise(action)
         chunk = self.decoder.decode(self.obs, noise)[0, : self.query_frequency].double().numpy()
-        renders = hasattr(self.unwrapped, "request_images")
-        rewards: list[float] = []
-        obs: dict = self.obs
-        terminated, truncated, info = False, False, {}
-        for k, env_action in enumerate(chunk):
-            if renders and (self.recorder is not None or k == len(chunk) - 1):
-                self.unwrapped.request_images()
-            obs, reward, terminated, truncated, info = self.env.step(env_action)
-            rewards.append(float(reward))
-            if self.recorder is not None:
-                self.recorder(self.env, obs)
-            if terminated or truncated:
-                break
-        if len(rewards) < len(chunk) and "image" in obs and hasattr(self.unwrapped, "render_images"):
-            obs, info = {**obs, **self.unwrapped.render_images()}, {**info, "images_fresh": True}
-        self.obs = obs
-        return obs, float(sum(rewards)), bool(terminated), bool(truncated), {**info, "rewards": rewards}
+        result = self.runner.run_chunk(chunk)
+        self.obs = result[0]
+        return result
 
     def close(self) -> None:
         self.env.close()
+
+
+def stack_observations(observations: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """N env observation dicts as one dict batched along a new leading axis (the arrays every one of them has).
+
+    Args:
+        observations: Observations with the same keys and shapes.
+    """
+    first = observations[0]
+    return {
+        key: np.stack([np.asarray(o[key]) for o in observations])
+        for key in first
+        if isinstance(first[key], np.ndarray | np.generic | float | int) and all(key in o for o in observations)
+    }
+
+
+class ChunkedEnvPool:
+    """``ChunkedEnv`` over the N envs of an ``EnvPool``: one batched decode per query, the chunks run in parallel.
+
+    The pool's workers hold ``ChunkRunner`` envs. ``step_async`` decodes the
+    chunks of the envs it is given with ONE ``decoder.decode`` call (the
+    stacked observations and their noises, batch K) in this process, then
+    starts ``run_chunk`` on each of those workers and returns; ``step_wait``
+    collects the results. Between the two the caller is free (DSRL training
+    runs its learner updates there). There is no autoreset: the caller resets
+    envs when it wants, and an env whose episode has ended is left out of the
+    ``indices`` until then.
+
+    Args:
+        pool: An ``tacex_dsrl.vector.EnvPool`` whose envs are ``ChunkRunner`` objects.
+        decoder: Frozen VLA with ``decode(batched observation, noise (K, chunk_len, noise_dim))``.
+        query_frequency: Actions executed per chunk.
+        to_noise: Maps one env's action to its (1, chunk_len, noise_dim) noise; None: the actions are the
+            noises, a (K, chunk_len, noise_dim) tensor or K tensors of (1, chunk_len, noise_dim).
+    """
+
+    def __init__(
+        self, pool, decoder, query_frequency: int, to_noise: Callable[[Any], torch.Tensor] | None = None
+    ) -> None:
+        self.pool, self.decoder, self.query_frequency, self.to_noise = pool, decoder, query_frequency, to_noise
+        self.obs: list[dict | None] = [None] * pool.n
+        self._pending: list[int] | None = None
+
+    @property
+    def n(self) -> int:
+        """Number of envs."""
+        return self.pool.n
+
+    def get_attr(self, name: str, index: int = 0) -> Any:
+        """An attribute of env ``index``'s unwrapped env (e.g. ``task_description``), None if it has none."""
+        return self.pool.call("get_attr", [(name,)], indices=[index])[0]
+
+    def reset(self, seeds: Sequence[int | None], indices: Sequence[int] | None = None) -> list[tuple[dict, dict]]:
+        """Resets the envs ``indices`` (all if None) with ``seeds``; returns their (obs, info)."""
+        indices = list(range(self.n)) if indices is None else list(indices)
+        results = self.pool.reset(list(seeds), indices=indices)
+        for i, (obs, _) in zip(indices, results, strict=True):
+            self.obs[i] = obs
+        return results
+
+    def step_async(self, actions: Sequence[Any], indices: Sequence[int] | None = None) -> None:
+        """Decodes the chunks of envs ``indices`` (all if None) in one batch and starts running them."""
+        indices = list(range(self.n)) if indices is None else list(indices)
+        if self._pending is not None:
+            raise RuntimeError("ChunkedEnvPool.step_async was called twice; call step_wait() first")
+        observations = [o for o in (self.obs[i] for i in indices) if o is not None]
+        if len(observations) < len(indices):
+            raise RuntimeError("ChunkedEnvPool.step_async needs an observation of every env: reset them first")
+        if self.to_noise is not None:
+            noise = torch.cat([self.to_noise(a) for a in actions])
+        else:
+            noise = actions if isinstance(actions, torch.Tensor) else torch.cat(list(actions))
+        chunks = self.decoder.decode(stack_observations(observations), noise)[:, : self.query_frequency]
+        chunks = chunks.double().numpy()
+        self.pool.call_async("run_chunk", [(chunk,) for chunk in chunks], indices)
+        self._pending = indices
+
+    def step_wait(self) -> list[tuple[dict, float, bool, bool, dict]]:
+        """The (obs, summed reward, terminated, truncated, info) of each env ``step_async`` started, in its order."""
+        if self._pending is None:
+            raise RuntimeError("ChunkedEnvPool.step_wait has no chunks running; call step_async() first")
+        indices, self._pending = self._pending, None
+        results = self.pool.call_wait()
+        for i, result in zip(indices, results, strict=True):
+            self.obs[i] = result[0]
+        return results
+
+    def step(self, actions: Sequence[Any], indices: Sequence[int] | None = None) -> list:
+        """``step_async`` then ``step_wait``."""
+        self.step_async(actions, indices)
+        return self.step_wait()
+
+    def close(self) -> None:
+        self.pool.close()
 
 
 class ImagesOnDemandEnv:
@@ -320,6 +476,118 @@ class Collector:
         return self.info
 
 
+@dataclass
+class VectorCollector:
+    """``Collector`` over the N envs of a ``ChunkedEnvPool``: one batched act and decode per query, N chunks at once.
+
+    Each ``step`` picks the actions of the envs still in their episode (one
+    batched ``learner.act``, or the warm-up behaviour env by env in index
+    order), starts their chunks (``step_async``), runs the learner updates the
+    previously stored transitions earned while the workers step, then stores
+    the new transitions in env-index order. The update-to-data ratio is
+    ``Collector``'s: every transition from the one that completes the warm-up
+    on earns ``schedule.utd`` updates; they run one ``step`` later (or at
+    ``update_due``, which a driver calls at the end of an episode round so that
+    none is left pending at a checkpoint). Same fields as ``Collector``, with
+    ``env`` a ``ChunkedEnvPool`` (``n``, ``reset(seeds, indices)``,
+    ``step_async(actions, indices)``, ``step_wait()``).
+    """
+
+    env: Any
+    buffer: ReplayBuffer
+    schedule: TrainConfig
+    warmup: Callable[[Any, bool], np.ndarray]
+    learner: Any = None
+    store: StoreFn | None = None
+    prepare_batch: Callable[[Batch, int], Batch] | None = None
+    bonus_active: Callable[[int], bool] | None = None
+    on_update: Callable[[dict], None] | None = None
+    counters: Counters = field(default_factory=Counters)
+
+    def __post_init__(self) -> None:
+        n = self.env.n
+        self.obs: list[Any] = [None] * n
+        self.first = [True] * n
+        self.episode_return = [0.0] * n
+        self.active: list[int] = []  # envs in an episode, in index order
+        self.info: dict[str, float] = {}  # the last update's
+        self._due: list[int] = []  # env step counts of stored transitions whose updates have not run yet
+        if self.store is None:
+            self.store = discounted(self.schedule.discount)
+
+    def reset(self, seeds: Sequence[int | None], indices: Sequence[int] | None = None) -> list[dict]:
+        """Starts episodes in envs ``indices`` (all if None) with ``seeds``; returns their reset infos."""
+        indices = list(range(self.env.n)) if indices is None else list(indices)
+        results = self.env.reset(seeds, indices)
+        for i, (obs, _) in zip(indices, results, strict=True):
+            self.obs[i], self.first[i], self.episode_return[i] = obs, True, 0.0
+        self.active = sorted(set(self.active) | set(indices))
+        return [info for _, info in results]
+
+    @property
+    def learning(self) -> bool:
+        """Whether the warm-up is collected and a learner acts and updates."""
+        return self.learner is not None and self.counters.env_step >= self.schedule.warmup_steps
+
+    def act(self, indices: Sequence[int]) -> np.ndarray:
+        """The actions (K, action_dim) of envs ``indices`` at their current observations."""
+        if not self.learning:
+            return np.stack([np.asarray(self.warmup(self.obs[i], self.first[i]), dtype=np.float32) for i in indices])
+        batch = stack_observations([self.obs[i] for i in indices])
+        return self.learner.act(self.buffer.spec.observation(batch, self.learner.device)).cpu().numpy()
+
+    def step(self) -> list[tuple[int, Transition, int]]:
+        """One batched act-step-store cycle over the active envs, the due updates running while they step.
+
+        Returns:
+            (env index, transition, the run's env step count after it) per active env, in index order.
+        """
+        indices = list(self.active)
+        actions = self.act(indices)
+        self.env.step_async(list(actions), indices)
+        self.update_due()
+        results = self.env.step_wait()
+        assert self.store is not None  # __post_init__ fills in the default
+        spec, out = self.buffer.spec, []
+        for i, action, (next_obs, reward, terminated, truncated, info) in zip(indices, actions, results, strict=True):
+            rewards = info["rewards"] if isinstance(info.get("rewards"), list) else [float(reward)]
+            t = Transition(
+                self.obs[i], action, next_obs, rewards, bool(terminated), bool(truncated), info, self.first[i]
+            )
+            stored, discount, extras = self.store(t)
+            self.buffer.add(spec.convert(t.obs), action, stored, discount, t.terminated, spec.convert(next_obs), extras)
+            self.counters.env_step += t.env_steps
+            self.counters.transitions += 1
+            self.episode_return[i] += float(sum(rewards))
+            self.obs[i], self.first[i] = next_obs, False
+            if self.learning:
+                self._due.append(self.counters.env_step)
+            if t.done:
+                self.active.remove(i)
+            out.append((i, t, self.counters.env_step))
+        return out
+
+    def update_due(self) -> dict[str, float]:
+        """Runs the updates the stored transitions earned and have not had yet; returns the last one's info."""
+        due, self._due = self._due, []
+        for env_step in due:
+            for _ in range(self.schedule.utd):
+                batch = self.buffer.sample(self.schedule.batch_size, self.learner.device)
+                if self.prepare_batch is not None:
+                    batch = self.prepare_batch(batch, env_step)
+                bonus = True if self.bonus_active is None else self.bonus_active(env_step)
+                self.info = self.learner.update(batch, bonus=bonus)
+                self.counters.updates += 1
+                if self.on_update is not None:
+                    self.on_update(self.info)
+        return self.info
+
+    def end_round(self) -> None:
+        """Ends every env's episode (those still running are cut) after running the due updates."""
+        self.update_due()
+        self.active = []
+
+
 def uniform_actions(
     rng: np.random.Generator, action_dim: int, magnitude: float = 1.0
 ) -> Callable[[Any, bool], np.ndarray]:
@@ -382,6 +650,57 @@ def evaluate(
             before_episode(i)
         stats.append(run_episode(env, act, seed + i))
     return stats
+
+
+BatchPolicy = Callable[[list[Any], list[int]], Any]  # (observations, their episode indices) -> K actions
+
+
+def evaluate_pool(env: ChunkedEnvPool, act: BatchPolicy, episodes: int, seed: int) -> list[EpisodeStats]:
+    """``evaluate`` over the N envs of a ``ChunkedEnvPool``: rounds of N episodes, one batched action per query.
+
+    Episode i resets with ``seed + i``, as in ``evaluate``; in a round env j runs
+    episode ``round * N + j``, and an env whose episode ends early waits for the
+    round to end. Given a policy whose action for an episode depends only on
+    that episode (its observation, and an RNG of its own: ``episode_generator``),
+    the statistics are those ``evaluate`` gives, in episode order.
+
+    Args:
+        env: The pool's chunked envs.
+        act: (observations, episode indices) -> their K actions (what ``env.step_async`` takes).
+        episodes: Number of episodes.
+        seed: First reset seed.
+    """
+    stats: list[EpisodeStats] = []
+    for start in range(0, episodes, env.n):
+        round_episodes = list(range(start, min(start + env.n, episodes)))
+        envs = list(range(len(round_episodes)))
+        resets = env.reset([seed + e for e in round_episodes], envs)
+        obs = [o for o, _ in resets]
+        totals, steps = [0.0] * len(envs), [0] * len(envs)
+        infos: list[dict] = [{} for _ in envs]
+        active = envs
+        while active:
+            results = env.step(act([obs[j] for j in active], [round_episodes[j] for j in active]), active)
+            for j, (next_obs, reward, _, _, info) in zip(active, results, strict=True):
+                obs[j], infos[j] = next_obs, info
+                steps[j] += len(info["rewards"]) if isinstance(info.get("rewards"), list) else 1
+                totals[j] += float(reward)
+            active = [j for j, r in zip(active, results, strict=True) if not (r[2] or r[3])]
+        for j in envs:
+            success = bool(infos[j].get("is_success", False))
+            stats.append(EpisodeStats(totals[j], steps[j], success, dict(resets[j][1]), dict(infos[j])))
+    return stats
+
+
+def episode_generator(seed: int, episode: int) -> torch.Generator:
+    """A torch RNG of episode ``episode`` of an evaluation seeded ``seed`` (the same whatever else runs beside it).
+
+    Args:
+        seed: The evaluation seed.
+        episode: The episode index.
+    """
+    state = np.random.SeedSequence([seed, episode]).generate_state(2, np.uint32)
+    return torch.Generator().manual_seed(int(state[0]) << 32 | int(state[1]))
 
 
 def success_rate(stats: list[EpisodeStats]) -> float:
