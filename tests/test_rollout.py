@@ -179,3 +179,67 @@ def test_the_converter_resizes_like_the_head_and_round_trips_through_json():
     np.testing.assert_array_equal(spec.convert(stored)["image"], stored["image"])
     assert ObservationSpec.from_dict(spec.to_dict()) == spec
     assert ObservationSpec(state_dim=3).convert(np.arange(3.0))["state"].tolist() == [0.0, 1.0, 2.0]
+
+
+class PoolEnv(CountingEnv):
+    """CountingEnv with the spaces an ``EnvPool`` worker reports; its episode length is its reset seed."""
+
+    observation_space = action_space = None
+
+    def reset(self, seed=None):
+        self.length = seed
+        return super().reset(seed)
+
+
+def pool_env(i: int):
+    """Worker i's env for the pool tests (module level, so the pool can pickle it)."""
+    from tacex_dsrl.rollout import ChunkRunner
+
+    return ChunkRunner(PoolEnv())
+
+
+class OverlapLearner(RecordingLearner):
+    """Records, per update, whether the pool's chunks were running meanwhile."""
+
+    def __init__(self, action_dim: int, venv):
+        super().__init__(action_dim)
+        self.venv, self.during_step = venv, []
+
+    def act(self, obs, deterministic=False):
+        return torch.full((obs.state.shape[0], self.action_dim), 0.5)
+
+    def update(self, batch, bonus=True):
+        self.during_step.append(self.venv._pending is not None)
+        return super().update(batch, bonus)
+
+
+@pytest.mark.slow
+def test_the_vector_collector_decodes_once_per_query_and_updates_while_the_chunks_run():
+    from tacex_dsrl.rollout import ChunkedEnvPool, VectorCollector
+    from tacex_dsrl.vector import EnvPool
+
+    class BatchDecoder(ChunkDecoder):
+        def decode(self, obs, noise):
+            self.seen.append((np.asarray(obs["state"])[:, 0].tolist(), noise.shape[0]))
+            return torch.arange(50, dtype=torch.float32)[None, :, None].repeat(noise.shape[0], 1, 7)
+
+    space, decoder = NoiseSpace("tiled", 50, 32), BatchDecoder()
+    with EnvPool(pool_env, 2) as pool:
+        venv = ChunkedEnvPool(pool, decoder, query_frequency=10, to_noise=steering_noise(space))
+        learner = OverlapLearner(32, venv)
+        buffer = ReplayBuffer(ObservationSpec(state_dim=3), 32, 20)
+        schedule = TrainConfig(batch_size=2, discount=0.5, utd=2, warmup_steps=10, query_frequency=10)
+        collector = VectorCollector(venv, buffer, schedule, lambda o, f: np.zeros(32, np.float32), learner)
+        collector.reset([25, 10])  # env 0 runs 25 steps (chunks of 10, 10, 5), env 1 one chunk of 10
+        steps = []
+        while collector.active:
+            steps.append([(i, t.env_steps, n) for i, t, n in collector.step()])
+        collector.end_round()
+    assert steps == [[(0, 10, 10), (1, 10, 20)], [(0, 10, 30)], [(0, 5, 35)]]  # env 1 waits once done
+    # one decode per query, of the active envs' observations together
+    assert decoder.seen == [([0.0, 0.0], 2), ([10.0], 1), ([20.0], 1)]
+    # the transition completing the 10-step warm-up and every later one earned utd=2 updates; the first four
+    # ran while the next chunks were in the workers, the last two at the round's end
+    assert len(learner.updates) == 2 * 4 and learner.during_step == [True] * 6 + [False] * 2
+    np.testing.assert_array_equal(buffer.fields["obs/state"][:4, 0], [0, 0, 10, 20])  # stored in env order
+    assert collector.episode_return == [sum(range(1, 26)), sum(range(1, 11))]
