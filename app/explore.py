@@ -23,6 +23,7 @@ for bit. The offline phase evaluates on an env with the same noise and cap.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import shutil
 from collections.abc import Callable
@@ -54,6 +55,7 @@ class Selection:
         threads: Torch CPU threads.
         tactile_noise: ``--tactile-noise`` spec (``tasks.tactile_noise.parse_noise_spec``); None: a clean sensor.
         max_contact_force: ``--max-contact-force`` cap in newtons (``tasks.safety.ForceCap``); None: no cap.
+        num_envs: Envs per run, each in a worker process (``ExperimentConfig.num_envs``); None keeps the preset's.
 
     Raises:
         UserError: An unknown preset, a thread count below 1, a malformed noise spec or a cap that
@@ -73,6 +75,7 @@ class Selection:
     threads: int = 1
     tactile_noise: str | None = None
     max_contact_force: float | None = None
+    num_envs: int | None = None
 
     def __post_init__(self) -> None:
         if self.preset not in ex.PRESETS:
@@ -108,7 +111,9 @@ class Selection:
         cfg = ex.PRESETS[self.preset]
         with user_input():
             changes = {
-                k: getattr(self, k) for k in ("seeds", "steps", "offline_updates") if getattr(self, k) is not None
+                k: getattr(self, k)
+                for k in ("seeds", "steps", "offline_updates", "num_envs")
+                if getattr(self, k) is not None
             }
             if self.scenes is not None:
                 changes["scenes"] = tasks.check_scenes(self.scenes)
@@ -155,6 +160,37 @@ def scene_env(cfg: ex.ExperimentConfig, scene: str, seed: int, images: bool, sen
     return wrapped, force_cap
 
 
+def pool_env(cfg: ex.ExperimentConfig, scene: str, seed: int, images: bool, sensor: dict | None, i: int):
+    """Env ``i`` of an N-env run of ``seed``, built inside its worker: `scene_env` with ``worker_seed(seed, i)``.
+
+    Module-level so that ``functools.partial(pool_env, cfg, scene, seed, images, sensor)`` pickles into the
+    ``tacex_dsrl.vector.EnvPool`` workers.
+    """
+    from tacex_dsrl.vector import worker_seed
+
+    return scene_env(cfg, scene, worker_seed(seed, i), images, sensor)[0]
+
+
+def scene_pool(cfg: ex.ExperimentConfig, scene: str, seed: int, images: bool, sensor: dict | None = None):
+    """The ``cfg.num_envs`` envs of one run of ``scene`` in an ``EnvPool`` (env i seeded ``seed * 1000 + i``)."""
+    from tacex_dsrl.vector import EnvPool
+
+    return EnvPool(functools.partial(pool_env, cfg, scene, seed, images, sensor), cfg.num_envs)
+
+
+def merge_safety(stats: list[dict]) -> dict:
+    """One ``ForceCap.stats()`` summary of the N envs of a run (counts summed, peaks pooled)."""
+    merged = dict(stats[0])
+    for key in ("episodes", "steps", "interventions", "violations"):
+        merged[key] = sum(s[key] for s in stats)
+    merged["peak_force"] = [p for s in stats for p in s["peak_force"]]
+    merged["intervention_rate"] = merged["interventions"] / merged["steps"] if merged["steps"] else 0.0
+    merged["peak_force_max"] = max(merged["peak_force"], default=0.0)
+    peaks = merged["peak_force"]
+    merged["peak_force_mean"] = sum(peaks) / len(peaks) if peaks else 0.0
+    return merged
+
+
 def scene_reward(scene: str) -> Callable:
     """The downstream pick-and-place reward of ``scene``: object positions (n, n_obj, 3) -> rewards (n,)."""
     from tasks.explore.env import pick_place_reward
@@ -180,12 +216,17 @@ def explore_one(
     """
     sensor = sensor or {"tactile_noise": None, "max_contact_force": None}
     explorer = ex.as_variant(variant)
-    env, force_cap = scene_env(cfg, scene, seed, explorer.images, sensor)
+    if cfg.num_envs > 1:
+        env, force_cap = scene_pool(cfg, scene, seed, explorer.images, sensor), None
+    else:
+        env, force_cap = scene_env(cfg, scene, seed, explorer.images, sensor)
     out = Path(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
         (out / SENSOR_FILE).write_text(json.dumps(sensor, indent=1))
         result = ex.explore_run(env, scene, explorer, seed, cfg, out)
+        if cfg.num_envs > 1 and sensor.get("max_contact_force") is not None:
+            result["safety"] = merge_safety(env.call("stats"))
     finally:
         env.close()
     result.update(sensor)
@@ -260,7 +301,11 @@ def runs(cfg: ex.ExperimentConfig, root: Path) -> list[tuple[str, str, int, Path
 
 
 def check_existing(
-    todo: list[tuple[str, str, int, Path]], resume: bool, overwrite: bool, sensor: dict | None = None
+    todo: list[tuple[str, str, int, Path]],
+    resume: bool,
+    overwrite: bool,
+    sensor: dict | None = None,
+    num_envs: int | None = None,
 ) -> list[Path]:
     """The run directories to clear before running; refuses existing runs unless resuming or overwriting.
 
@@ -269,14 +314,18 @@ def check_existing(
         resume: Continue existing runs (skip finished ones, resume stopped ones); it wins over ``overwrite``.
         overwrite: Replace existing runs.
         sensor: `Selection.sensor`; a resumed run must have been written with the same one.
+        num_envs: The runs' ``--num-envs``; a stopped run resumes only with the one it was written with
+            (None: not checked).
 
     Raises:
         UserError: A run exists and neither ``resume`` nor ``overwrite`` is set, or a resumed run was
-            written with another tactile noise spec or force cap.
+            written with another tactile noise spec, force cap or number of envs.
     """
     if resume:
         for *_, out in todo:
             check_sensor(out, sensor or {"tactile_noise": None, "max_contact_force": None})
+            if num_envs is not None:
+                check_num_envs(out, num_envs)
         return []
     existing = [out for *_, out in todo if out.exists() and any(out.iterdir())]
     if existing and not overwrite:
@@ -284,6 +333,22 @@ def check_existing(
             f"{str(existing[0])!r} already holds a run; pass --resume to continue it or --overwrite to replace it"
         )
     return existing
+
+
+def check_num_envs(out: Path, num_envs: int) -> None:
+    """Refuses to resume the stopped run in ``out`` with another ``--num-envs`` than its checkpoint's.
+
+    Raises:
+        UserError: One sentence naming both numbers.
+    """
+    from tacex_dsrl.exploration import checkpoint_num_envs
+
+    saved = checkpoint_num_envs(Path(out) / "checkpoint")
+    if saved is not None and saved != num_envs and not (Path(out) / "explore.json").exists():
+        raise UserError(
+            f"--resume: {str(out)!r} was stopped at a checkpoint written with --num-envs {saved}, not {num_envs}; "
+            "resume with the same --num-envs, or pass --overwrite or another --out"
+        )
 
 
 def check_sensor(out: Path, sensor: dict) -> None:
@@ -341,7 +406,7 @@ def explore(
     torch.set_num_threads(selection.threads)
     sensor = selection.sensor()
     todo = [] if summary_only else runs(cfg, root)
-    for out in check_existing(todo, resume, overwrite, sensor):
+    for out in check_existing(todo, resume, overwrite, sensor, cfg.num_envs):
         shutil.rmtree(out)
     for scene, variant, seed, out in todo:
         r = run_one(scene, variant, seed, cfg, out, sensor)

@@ -92,6 +92,7 @@ def selection(args: argparse.Namespace):
         threads=args.threads,
         tactile_noise=getattr(args, "tactile_noise", None),
         max_contact_force=getattr(args, "max_contact_force", None),
+        num_envs=getattr(args, "num_envs", None),
     )
 
 

@@ -20,7 +20,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     Args:
         parser: The subcommand's parser.
     """
+    from tacex_dsrl.explore_experiment import ExperimentConfig
+
     add_selection_arguments(parser)
+    parser.add_argument(
+        "--num-envs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="envs per run, each in its own worker process, stepped in lockstep episode rounds while the "
+        "learner updates (utd updates per env step); env i of seed s is seeded s*1000+i; a stopped run "
+        f"resumes with the same N (default: {ExperimentConfig.num_envs}, the single in-process env)",
+    )
     parser.add_argument(
         "--resume", action="store_true", help="continue: skip finished runs, resume stopped ones from their checkpoint"
     )

@@ -36,6 +36,7 @@ from tacex_dsrl.errors import UserError
 from tacex_dsrl.exploration import contact_diagnostics, evaluate_policy, make_buffer, run_exploration, spec_of
 from tacex_dsrl.offline import FrozenBuffer, relabel, train_offline
 from tacex_dsrl.replay import ReplayBuffer
+from tacex_dsrl.vector import MAX_ENVS, EnvPool, EnvView
 from tacex_dsrl.weights import ModalityWeights, parse_weights
 
 if TYPE_CHECKING:
@@ -221,6 +222,9 @@ class ExperimentConfig:
             phase (about 1.5 GB per 60k tactile steps; ``tacex-dsrl offline``
             needs them).
         learner: Learner sizes (default `cpu_learner_config`).
+        num_envs: Envs per run, each in its own worker process (``--num-envs``);
+            1 is the single in-process env. N > 1 runs them in episode rounds
+            (``tacex_dsrl.exploration``), env i seeded ``seed * 1000 + i``.
     """
 
     scenes: tuple[str, ...] = ("single", "multi")
@@ -237,8 +241,11 @@ class ExperimentConfig:
     start_xy_range: float = 0.12
     keep_buffers: bool = False
     learner: LearnerConfig = field(default_factory=cpu_learner_config)
+    num_envs: int = 1
 
     def __post_init__(self) -> None:
+        if not isinstance(self.num_envs, int) or not 1 <= self.num_envs <= MAX_ENVS:
+            raise UserError(f"num_envs must be an integer from 1 to {MAX_ENVS}, got {self.num_envs!r}")
         bad = [v for v in self.variants if v not in VARIANT_NAMES]
         if bad:
             raise UserError(f"unknown variant(s) {bad}; accepted: {', '.join(VARIANT_NAMES)}")
@@ -351,7 +358,8 @@ def explore_run(env, scene: str, variant: str | ExploreVariant, seed: int, cfg: 
 
     Args:
         env: The scene's env, built for ``seed`` and rendering only if ``variant.images``
-            (the caller closes it).
+            (the caller closes it); or a ``tacex_dsrl.vector.EnvPool`` of ``cfg.num_envs`` such envs,
+            env i built for ``tacex_dsrl.vector.worker_seed(seed, i)`` (DrQ's online evaluation runs on env 0).
         scene: Scene name (recorded).
         variant: A variant or its name.
         seed: Run seed (torch, actions, resets).
@@ -366,7 +374,8 @@ def explore_run(env, scene: str, variant: str | ExploreVariant, seed: int, cfg: 
     spec = spec_of(env.observation_space, modalities(variant))
     adim = env.action_space.shape[0]
     learner = variant.make_learner(spec, adim, cfg.learner)
-    buffer = make_buffer(spec, adim, len(env.unwrapped.object_names), cfg.steps, seed)
+    objects = list(env.apply(_object_names, indices=[0])[0] if isinstance(env, EnvPool) else env.unwrapped.object_names)
+    buffer = make_buffer(spec, adim, len(objects), cfg.steps, seed)
     out.mkdir(parents=True, exist_ok=True)
     log = run_exploration(
         env,
@@ -387,7 +396,8 @@ def explore_run(env, scene: str, variant: str | ExploreVariant, seed: int, cfg: 
         "steps": cfg.steps,
         "grad_steps": log.grad_steps,
         "seconds": log.seconds,
-        "objects": list(env.unwrapped.object_names),
+        "num_envs": env.n if isinstance(env, EnvPool) else 1,
+        "objects": objects,
         "images": variant.images,
         **exploration_metrics(log, cfg),
         "history": log.history,
@@ -396,11 +406,16 @@ def explore_run(env, scene: str, variant: str | ExploreVariant, seed: int, cfg: 
     if not variant.offline:
         if learner is None:
             raise ValueError(f"variant {variant.name} is evaluated online but builds no learner")
-        result["online_return"] = evaluate_policy(env, learner, cfg.eval_episodes * 5, seed=10_000 + seed)
+        eval_env = EnvView(env, 0) if isinstance(env, EnvPool) else env
+        result["online_return"] = evaluate_policy(eval_env, learner, cfg.eval_episodes * 5, seed=10_000 + seed)
     buffer.save(out / "buffer.safetensors")
     (out / "explore.json").write_text(json.dumps(result, indent=1))
     shutil.rmtree(out / "checkpoint", ignore_errors=True)
     return result
+
+
+def _object_names(env) -> tuple[str, ...]:
+    return tuple(env.unwrapped.object_names)
 
 
 def exploration_metrics(log, cfg: ExperimentConfig) -> dict:

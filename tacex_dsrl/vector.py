@@ -344,3 +344,37 @@ class EnvPool:
         code = proc.exitcode
         how = f"was killed by signal {-code}" if code is not None and code < 0 else f"exited with code {code}"
         return f"env worker {i} died ({how}); the pool cannot continue, close it and start a new one"
+
+
+MAX_ENVS = 1000  # worker_seed keeps the envs of one run seed apart below this
+
+
+def worker_seed(seed: int, i: int) -> int:
+    """The seed of env ``i`` in an N-env run of seed ``seed``: ``seed * 1000 + i`` (its resets and its sensor noise).
+
+    Args:
+        seed: The run's seed.
+        i: The env's index, 0 <= i < `MAX_ENVS`.
+    """
+    if not 0 <= i < MAX_ENVS:
+        raise ValueError(f"env index {i} is outside 0..{MAX_ENVS - 1}")
+    return seed * MAX_ENVS + i
+
+
+class EnvView:
+    """Env ``i`` of a pool seen as one gymnasium-style env (``reset`` / ``step``), e.g. for evaluation episodes.
+
+    Args:
+        pool: The pool.
+        i: Which env.
+    """
+
+    def __init__(self, pool: EnvPool, i: int) -> None:
+        self.pool, self.i = pool, i
+        self.observation_space, self.action_space = pool.observation_space, pool.action_space
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        return self.pool.reset([seed], options, indices=[self.i])[0]
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        return self.pool.step([action], indices=[self.i])[0]

@@ -51,6 +51,37 @@ def refusing_factory(i: int):
     raise UserError("--max-contact-force must be a force > 0 N, got -1")
 
 
+# -- the exploration envs of tests/test_explore_vector.py, here because its workers import this light module fast
+SCENE_EPISODE = 10
+
+
+class Killed(RuntimeError):
+    pass
+
+
+class DiesAfter(gym.Wrapper):
+    """Raises once its env has taken ``steps`` steps: a run stopped in the middle of a round."""
+
+    def __init__(self, env, steps: int) -> None:
+        super().__init__(env)
+        self.left = steps
+
+    def step(self, action):
+        self.left -= 1
+        if self.left < 0:
+            raise Killed("stopped for the test")
+        return self.env.step(action)
+
+
+def scene_env(seed: int, i: int, die_after: int | None = None):
+    """Env i of an exploration run of ``seed``, as app.explore builds it (seeded worker_seed(seed, i))."""
+    import tasks
+    from tacex_dsrl.vector import worker_seed
+
+    env = tasks.make_env("explore/single", images=False, max_episode_steps=SCENE_EPISODE, seed=worker_seed(seed, i))
+    return env if die_after is None else DiesAfter(env, die_after)
+
+
 def exit_now(env, code: int) -> None:
     os._exit(code)
 
