@@ -1,6 +1,8 @@
 """``tacex-dsrl export``: an exploration buffer or a DSRL run's replay as a LeRobotDataset, optionally pushed.
 
-``tacex-dsrl export --run DIR --out DATASET_DIR [--repo-id USER/NAME --push --dry-run --videos]``.
+``tacex-dsrl export --run DIR --out DATASET_DIR [--repo-id USER/NAME --push --dry-run --videos]``; for a DSRL
+run, ``--episodes K [--seed S]`` rolls its steering head out and writes every executed env step instead of its
+replay's chunk transitions.
 The work is ``app.export.export``; the features are listed in ``policies.export``.
 """
 
@@ -33,6 +35,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--dry-run", action="store_true", help="with --push: list the files that would be uploaded")
     parser.add_argument("--videos", action="store_true", help="store camera frames as MP4 video instead of PNG")
+    parser.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        metavar="K",
+        help="DSRL runs: roll the trained steering head out through its frozen VLA on the run's task for K "
+        "episodes and write every executed env step (default: export the replay's chunk transitions)",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, help="with --episodes: first reset seed (episode i uses seed + i; default: 0)"
+    )
+    parser.add_argument(
+        "--device",
+        default="auto",
+        help="with --episodes: torch device of the VLA and head (auto: CUDA when available, else cpu)",
+    )
 
 
 def request_from_args(args: argparse.Namespace):
@@ -44,7 +62,15 @@ def request_from_args(args: argparse.Namespace):
     from app.export import ExportRequest
 
     return ExportRequest(
-        run=args.run, out=args.out, repo_id=args.repo_id, push=args.push, dry_run=args.dry_run, videos=args.videos
+        run=args.run,
+        out=args.out,
+        repo_id=args.repo_id,
+        push=args.push,
+        dry_run=args.dry_run,
+        videos=args.videos,
+        episodes=args.episodes,
+        seed=args.seed,
+        device=args.device,
     )
 
 
@@ -62,6 +88,11 @@ def run(args: argparse.Namespace) -> int:
         f"wrote {result.frames} {result.kind} in {result.episodes} episodes at {result.fps} fps to {result.root} "
         f"({result.repo_id}){relabelled}"
     )
+    if result.successes is not None:
+        print(
+            f"rolled out {result.episodes} episodes of the steering head: {result.successes} successful, "
+            f"env steps {result.episode_steps}"
+        )
     if result.files:
         sizes = ", ".join(f"{p.relative_to(result.root)} ({p.stat().st_size:,} bytes)" for p in result.files)
         print(f"would upload to {args.repo_id}: {sizes}")

@@ -29,22 +29,30 @@ env's episodes (the last one may be cut short by the run's end). fps is the
 scenes' control rate, 20 Hz. Tactile maps were stored as float16 and are
 written as float32 (three significant digits, as stored).
 
-DSRL runs. A DSRL run directory keeps, in its newest verified checkpoint's
-``replay.safetensors``, chunk transitions: the learner's view of the
-observation at each policy query (image resized to the learner's size,
-state, tactile), the steering (noise) action ``w``, the chunk's discounted
-return and its discount. It does not keep the env actions the frozen VLA
+DSRL runs, two ways. `export_rollouts` rolls a trained steering head out
+through its frozen decoder on its task for K episodes and writes every env
+step the robot executed (not only the chunk queries): cameras, state, tactile
+maps, the executed ``action``, the chunk's steering action as
+``action.noise``, reward, done / truncated / success flags, one LeRobot
+episode per env episode, at the control rate (20 fps). A `StepRecorder`
+(a ``gymnasium.Wrapper`` directly around the env) captures each executed
+action and the observation before it, so the DSRL loop itself records
+nothing. That is what ``tacex-dsrl export --run DIR --episodes K`` does
+(``app.export`` builds the run's task, decoder and head from its directory).
+
+`export_dsrl` instead writes what a run directory already holds: its newest
+verified checkpoint's ``replay.safetensors`` keeps chunk transitions (the
+learner's view of the observation at each policy query: image resized to the
+learner's size, state, tactile; the steering action ``w``; the chunk's
+discounted return and discount), but not the env actions the frozen VLA
 executed, nor episode starts, and those actions cannot be recomputed (the VLA
 read full-size camera images and the instruction, which the buffer does not
-hold). `export_dsrl` therefore writes what is there, one frame per chunk at
-``fps = 20 / query_frequency``: ``observation.*``, ``action.noise`` (w),
-``next.reward`` (chunk return, bonus variants' intrinsic part included),
-``next.discount``, ``next.done``; there is no ``action`` feature. Episode
-boundaries are recovered exactly: within an episode one transition's s' is
-the next transition's s (``next_obs/state == obs/state``, bit for bit), and
-a new episode starts where it is not. Recording the executed env actions
-needs the DSRL loop to store them (a per-transition extra), which is the
-loop's business, not the exporter's.
+hold). It writes one frame per chunk at ``fps = 20 / query_frequency``:
+``observation.*``, ``action.noise`` (w), ``next.reward`` (chunk return, bonus
+variants' intrinsic part included), ``next.discount``, ``next.done``; there
+is no ``action`` feature. Episode boundaries are recovered exactly: within an
+episode one transition's s' is the next transition's s (``next_obs/state ==
+obs/state``, bit for bit), and a new episode starts where it is not.
 
 Pushing (`push_dataset`) uploads the dataset folder as a Hub dataset repo the
 way ``tacex-dsrl push`` uploads a steering head: the token comes from
@@ -60,6 +68,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import gymnasium as gym
 import numpy as np
 
 from policies.pretrained import REPO_ID
@@ -199,8 +208,7 @@ def exploration_frame(buffer: ReplayBuffer, i: int, relabelled: np.ndarray | Non
 def _create(out: Path, repo_id: str | None, fps: int, features: dict, use_videos: bool):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    if out.exists() and any(out.iterdir()):
-        raise UserError(f"--out {str(out)!r} exists and is not empty; give a new directory for the dataset")
+    check_out(out)
     if out.exists():
         out.rmdir()  # LeRobot creates the root itself
     repo_id = repo_id or f"local/{out.name}"
@@ -371,6 +379,255 @@ def _run_config(path: Path) -> dict:
     except (OSError, ValueError):
         return {}
     return config if isinstance(config, dict) else {}
+
+
+# -- DSRL rollouts ---------------------------------------------------------------------------------------
+
+
+def check_out(out: str | Path) -> Path:
+    """``out`` if a dataset can be written there (absent or an empty directory).
+
+    Raises:
+        UserError: ``out`` exists and is not an empty directory.
+    """
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise UserError(f"--out {str(out)!r} exists and is not empty; give a new directory for the dataset")
+    return out
+
+
+def rollout_features(observation_space: Any, action_dim: int, noise_dim: int) -> dict[str, dict]:
+    """The LeRobot features of a DSRL rollout dataset (see `export_rollouts`).
+
+    Args:
+        observation_space: The env's ``gymnasium.spaces.Dict``: uint8 (H, W, 3) entries are cameras,
+            ``state`` and ``tactile`` float maps; other entries are not exported.
+        action_dim: Size of the env action.
+        noise_dim: Size of the steering action w.
+    """
+    features: dict[str, dict[str, Any]] = {}
+    for key, space in observation_space.spaces.items():
+        shape = tuple(space.shape or ())
+        if key == "state":
+            features["observation.state"] = {"dtype": "float32", "shape": shape, "names": None}
+        elif key == "tactile":
+            features["observation.tactile"] = {
+                "dtype": "float32",
+                "shape": shape,
+                "names": ["rows", "cols", "channels"],
+            }
+        elif space.dtype == np.uint8 and len(shape) == 3 and shape[-1] == 3:
+            features[f"observation.images.{key}"] = {
+                "dtype": "image",
+                "shape": shape,
+                "names": ["height", "width", "channels"],
+            }
+    features["action"] = {"dtype": "float32", "shape": (action_dim,), "names": None}
+    features["action.noise"] = {"dtype": "float32", "shape": (noise_dim,), "names": None}
+    features["action.chunk_step"] = {"dtype": "int64", "shape": (1,), "names": None}
+    features["next.reward"] = {"dtype": "float32", "shape": (1,), "names": None}
+    for name in ("next.done", "next.truncated", "next.success"):
+        features[name] = {"dtype": "bool", "shape": (1,), "names": None}
+    return features
+
+
+class RolloutWriter:
+    """Turns executed env steps into LeRobot frames, one episode per env reset.
+
+    The steering action of the running chunk is set by `steer` before the
+    chunk's first env step; each recorded step then carries it as
+    ``action.noise`` and its position in the chunk as ``action.chunk_step``.
+
+    Args:
+        dataset: A LeRobotDataset from ``LeRobotDataset.create`` with `rollout_features`.
+        task: Every frame's task string (the instruction).
+    """
+
+    def __init__(self, dataset, task: str) -> None:
+        self.dataset, self.task = dataset, task
+        self.keys = {
+            name: name.removeprefix("observation.images.").removeprefix("observation.")
+            for name in dataset.features
+            if name.startswith("observation.")
+        }
+        self.noise: np.ndarray | None = None
+        self.chunk_step, self.episode_steps = 0, 0
+        self.lengths: list[int] = []  # env steps of each saved episode
+
+    def steer(self, w: np.ndarray) -> None:
+        """Starts a chunk steered by ``w``."""
+        self.noise, self.chunk_step = np.asarray(w, np.float32).reshape(-1), 0
+
+    def begin_episode(self) -> None:
+        """Saves the running episode (if it has steps); the next step opens a new one."""
+        if self.episode_steps:
+            self.dataset.save_episode()
+            self.lengths.append(self.episode_steps)
+        self.episode_steps = 0
+
+    def record(self, obs: dict, action: np.ndarray, reward: float, terminated: bool, truncated: bool, info: dict):
+        """Adds the frame of one executed step: the observation before it, the action the env got, the outcome."""
+        if self.noise is None:
+            raise RuntimeError("RolloutWriter.record before any steer(): every chunk starts with its steering action")
+        frame: dict[str, Any] = {}
+        for name, key in self.keys.items():
+            value = np.asarray(obs[key])
+            frame[name] = value if value.dtype == np.uint8 else value.astype(np.float32)
+        frame["action"] = np.asarray(action, np.float32).reshape(-1)
+        frame["action.noise"] = self.noise
+        frame["action.chunk_step"] = np.array([self.chunk_step], np.int64)
+        frame["next.reward"] = np.array([reward], np.float32)
+        frame["next.done"] = np.array([terminated])
+        frame["next.truncated"] = np.array([truncated])
+        frame["next.success"] = np.array([bool(info.get("is_success", False))])
+        self.dataset.add_frame({**frame, "task": self.task})
+        self.chunk_step += 1
+        self.episode_steps += 1
+
+    def finish(self) -> None:
+        """Saves the last episode and finalizes the dataset."""
+        try:
+            self.begin_episode()
+        finally:
+            self.dataset.finalize()
+
+
+class StepRecorder(gym.Wrapper):
+    """Hands every step the env executes to a `RolloutWriter`: the observation before it, the action, the outcome.
+
+    Wrap it directly around the env whose actions count as executed (inside a
+    safety cap, so the cap's overrides are what is recorded); every reset
+    starts a new episode.
+
+    Args:
+        env: The env.
+        writer: Receives ``begin_episode()`` at each reset and ``record(...)`` after each step.
+    """
+
+    def __init__(self, env: gym.Env, writer: RolloutWriter) -> None:
+        super().__init__(env)
+        self.writer = writer
+        self._obs: dict | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Resets the env and opens a new episode; returns (obs, info)."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.writer.begin_episode()
+        self._obs = obs
+        return obs, info
+
+    def step(self, action):
+        """Steps the env and records the step; returns (obs, reward, terminated, truncated, info)."""
+        if self._obs is None:
+            raise RuntimeError("StepRecorder.step needs an observation: call reset() first")
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.writer.record(self._obs, np.asarray(action), float(reward), bool(terminated), bool(truncated), info)
+        self._obs = obs
+        return obs, reward, terminated, truncated, info
+
+
+def export_rollouts(
+    env: gym.Env,
+    decoder: Any,
+    head: Any,
+    out: str | Path,
+    episodes: int,
+    query_frequency: int,
+    seed: int = 0,
+    repo_id: str | None = None,
+    wrap: Callable[[gym.Env], gym.Env] | None = None,
+    fps: int = LIBERO_FPS,
+    use_videos: bool = False,
+    deterministic: bool = True,
+):
+    """Rolls a steering head out through its frozen decoder and writes every executed env step as a LeRobotDataset.
+
+    Each chunk query, the head reads the observation and picks its steering
+    action w (the squashed mean with ``deterministic``, else a sample); the
+    decoder turns ``head.noise_space.to_noise(w)`` into an action chunk and
+    its first ``query_frequency`` actions run (``tacex_dsrl.rollout.ChunkedEnv``,
+    cameras rendered every step). A `StepRecorder` directly around ``env``
+    records each executed step as one frame (LeRobot's ``next.*`` convention:
+    the observation before the step, its action and outcome):
+
+    ===============================  ==============  ===========================================================
+    feature                          dtype, shape    what
+    ===============================  ==============  ===========================================================
+    ``observation.images.<camera>``  image (H,W,3)   each camera of the env (LIBERO: ``image``, ``wrist_image``)
+    ``observation.state``            float32 (S,)    the env's ``state``
+    ``observation.tactile``          float32 (R,C,3) force maps in newtons as the policy saw them (after any noise)
+    ``action``                       float32 (A,)    the env action executed (after ``wrap``'s cap, if any)
+    ``action.noise``                 float32 (D,)    the steering action w of the step's chunk
+    ``action.chunk_step``            int64 (1,)      the step's index in its chunk (0: the query step)
+    ``next.reward``                  float32 (1,)    the env's reward
+    ``next.done``                    bool (1,)       terminated (LIBERO: success)
+    ``next.truncated``               bool (1,)       truncated (the episode's step limit)
+    ``next.success``                 bool (1,)       the env's ``is_success``
+    ===============================  ==============  ===========================================================
+
+    Episode i resets with ``seed + i`` and is one LeRobot episode; fps is the
+    env's control rate.
+
+    Args:
+        env: The task env (dict observations; LIBERO's ``request_images`` renders on request).
+        decoder: Frozen VLA: ``decode(observation, noise) -> (1, chunk_len, action_dim)``, ``instruction``.
+        head: A ``policies.steering_head.SteeringHead`` whose noise fits the decoder.
+        out: New directory for the dataset (its LeRobot root).
+        episodes: Episodes to roll out.
+        query_frequency: Env steps executed per chunk.
+        seed: First reset seed.
+        repo_id: The dataset's ``owner/name`` (default ``local/<out's name>``).
+        wrap: Wraps the recorded env before the rollout steps it (e.g. ``tasks.safety.wrap_force_cap``).
+        fps: The env's control rate.
+        use_videos: Store images as MP4 video instead of PNG frames.
+        deterministic: The head's squashed mean (as evaluation) instead of a sampled w.
+
+    Returns:
+        (the written LeRobotDataset, the episodes' ``tacex_dsrl.rollout.EpisodeStats``).
+
+    Raises:
+        UserError: A non-positive episode count or query frequency, a query frequency beyond the
+            decoder's chunk, or a used ``out``.
+    """
+    import torch
+
+    from tacex_dsrl.rollout import ChunkedEnv, evaluate, steering_noise
+
+    if not isinstance(episodes, int) or episodes < 1:
+        raise UserError(f"--episodes must be an integer >= 1, got {episodes!r}")
+    chunk = getattr(decoder, "chunk_size", None)
+    if not isinstance(query_frequency, int) or query_frequency < 1 or (chunk is not None and query_frequency > chunk):
+        raise UserError(
+            f"query_frequency {query_frequency!r} must be an integer from 1 to the decoder's chunk of {chunk} actions"
+        )
+    check_out(out)
+    task = getattr(env.unwrapped, "task_description", "") or getattr(decoder, "instruction", "") or "dsrl"
+    decoder.instruction = task
+    space: Any = env.action_space
+    features = rollout_features(env.observation_space, int(np.prod(space.shape)), head.noise_space.dim)
+    dataset = _create(Path(out), repo_id, fps, features, use_videos)
+    writer = RolloutWriter(dataset, task)
+    recorded: gym.Env = StepRecorder(env, writer)
+    stepper = ChunkedEnv(
+        wrap(recorded) if wrap is not None else recorded,
+        decoder,
+        query_frequency,
+        to_noise=steering_noise(head.noise_space),
+        recorder=lambda env, obs: None,  # a recorder makes every step render its cameras
+    )
+
+    def act(obs) -> np.ndarray:
+        with torch.no_grad():
+            w, _ = head(head.observation(obs), deterministic)
+        w = w[0].cpu().numpy()
+        writer.steer(w)
+        return w
+
+    try:
+        stats = evaluate(stepper, act, episodes, seed)
+    finally:
+        writer.finish()
+    return dataset, stats
 
 
 # -- Hub ----------------------------------------------------------------------------------------------

@@ -97,3 +97,87 @@ def test_a_run_without_a_buffer_or_into_a_used_directory_is_one_sentence(run_dir
     assert "exists and is not empty" in capsys.readouterr().err and (tmp_path / "used" / "x").read_text() == "keep"
     with pytest.raises(UserError, match="--push needs --repo-id"):
         ExportRequest(run=run_dir, out=tmp_path / "x", push=True)
+
+
+# -- a DSRL run rolled out: every executed env step ------------------------------------------------------
+
+DSRL_EPISODE, ROLLOUTS = 40, 2  # two 40-step episodes of task 58, chunks of 20 (the default query frequency)
+
+
+@pytest.fixture(scope="module")
+def dsrl_run(tmp_path_factory) -> Path:
+    """A tiny finished ``tacex-dsrl train`` run on task 58: the small DDIM Diffusion policy steered by DSRL-SAC."""
+    from policies import tiny as pf
+
+    out = tmp_path_factory.mktemp("dsrl") / "run"
+    args = ["train", "--task", "58", "--variant", "dsrl-sac", "--policy", str(pf.checkpoint("diffusion"))]
+    args += ["--steps", "40", "--eval-every", "1000", "--eval-episodes", "0", "--checkpoint-every", "40"]
+    args += ["--max-episode-steps", str(DSRL_EPISODE), "--batch-size", "2", "--utd", "1", "--warmup", "20"]
+    assert main([*args, "--seed", "3", "--device", "cpu", "--no-progress", "--out", str(out)]) == 0
+    assert (out / "steering_head" / "model.safetensors").is_file()
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.libero
+@pytest.mark.render
+def test_a_dsrl_run_exports_every_executed_step_of_its_steering_heads_rollouts(dsrl_run, tmp_path, capsys):
+    import numpy as np
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from policies import tiny as pf
+    from policies.steering_head import SteeringHead
+
+    capsys.readouterr()
+    out = tmp_path / "ds"
+    argv = ["export", "--run", str(dsrl_run), "--out", str(out), "--episodes", str(ROLLOUTS), "--seed", "5"]
+    assert main([*argv, "--device", "cpu", "--repo-id", "u/dsrl", "--push", "--dry-run"]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    frames = ROLLOUTS * DSRL_EPISODE  # the tiny policy never succeeds, so each episode runs to its limit
+    assert printed[0].startswith(f"wrote {frames} DSRL rollout env steps in {ROLLOUTS} episodes at 20 fps")
+    assert printed[1] == f"rolled out {ROLLOUTS} episodes of the steering head: 0 successful, env steps [40, 40]"
+    assert printed[2].startswith("would upload to u/dsrl: ") and "meta/info.json (" in printed[2]
+    ds = LeRobotDataset("u/dsrl", root=out)
+    assert len(ds) == frames and ds.meta.total_episodes == ROLLOUTS and ds.fps == 20
+    assert {"observation.images.image", "observation.images.wrist_image", "observation.tactile"} <= set(ds.features)
+    assert [int(ds.meta.episodes[k]["length"]) for k in range(ROLLOUTS)] == [DSRL_EPISODE] * ROLLOUTS
+    head = SteeringHead.from_pretrained(dsrl_run / "steering_head")
+    decoder = pf.load_tiny("diffusion")
+    decoder.instruction = ds[0]["task"]
+    for i in range(frames):
+        frame, t = ds[i], i % DSRL_EPISODE
+        assert frame["episode_index"].item() == i // DSRL_EPISODE and frame["frame_index"].item() == t
+        assert frame["action.chunk_step"].item() == t % 20
+        assert frame["next.truncated"].item() == (t == DSRL_EPISODE - 1)
+        if t % 20 == 0:  # a query: the head's w and the decoder's chunk, recomputed from the recorded observation
+            obs = {
+                "image": (frame["observation.images.image"].permute(1, 2, 0) * 255).round().byte().numpy(),
+                "wrist_image": (frame["observation.images.wrist_image"].permute(1, 2, 0) * 255).round().byte().numpy(),
+                "state": frame["observation.state"].numpy(),
+                "tactile": frame["observation.tactile"].numpy(),
+            }
+            with torch.no_grad():
+                w, _ = head(head.observation(obs), True)
+            np.testing.assert_allclose(frame["action.noise"].numpy(), w[0].numpy(), atol=1e-5)
+            chunk = decoder.decode(obs, head.noise_space.to_noise(frame["action.noise"][None]))[0].numpy()
+        # the executed action is the chunk's action for this step (no cap in this run)
+        np.testing.assert_allclose(frame["action"].numpy(), chunk[t % 20], atol=1e-4)
+    # the episodes reset with seeds 5 and 6: different initial states
+    assert not torch.equal(ds[0]["observation.state"], ds[DSRL_EPISODE]["observation.state"])
+
+
+def test_episodes_need_a_dsrl_run_and_a_count_of_at_least_one(run_dir, tmp_path, capsys):
+    assert main(["export", "--run", str(run_dir), "--out", str(tmp_path / "ds"), "--episodes", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--episodes rolls out a DSRL run's steering head" in err[0], err
+    assert main(["export", "--run", str(run_dir), "--out", str(tmp_path / "ds"), "--episodes", "0"]) == 2
+    assert "--episodes must be an integer >= 1" in capsys.readouterr().err
+    (tmp_path / "dsrl" / "checkpoints").mkdir(parents=True)  # a run stopped before it wrote its head
+    (tmp_path / "dsrl" / "config.json").write_text(json.dumps({"request": {"task": "libero_90/58", "policy": "x"}}))
+    assert main(["export", "--run", str(tmp_path / "dsrl"), "--out", str(tmp_path / "ds"), "--episodes", "1"]) == 2
+    assert "has no steering_head/" in capsys.readouterr().err
+    (tmp_path / "dsrl" / "config.json").write_text("{")
+    assert main(["export", "--run", str(tmp_path / "dsrl"), "--out", str(tmp_path / "ds"), "--episodes", "1"]) == 2
+    assert "is not a readable `tacex-dsrl train` config" in capsys.readouterr().err
+    assert not (tmp_path / "ds").exists()

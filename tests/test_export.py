@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 from types import SimpleNamespace
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -256,3 +257,153 @@ def test_a_dsrl_run_exports_its_chunk_transitions_with_recovered_episodes(tmp_pa
         assert frame["task"] == "libero_90/58"
     with pytest.raises(UserError, match="holds no DSRL checkpoint"):
         export_dsrl(tmp_path / "nothing", tmp_path / "ds2")
+
+
+# -- DSRL rollouts: every executed env step ---------------------------------------------------------------
+
+
+class ActionLog(gym.Wrapper):
+    """Logs each action the env below it receives (what the robot executed) and each episode's length."""
+
+    def __init__(self, env) -> None:
+        super().__init__(env)
+        self.actions: list[np.ndarray] = []
+        self.lengths: list[int] = []
+
+    def reset(self, *, seed=None, options=None):
+        self.lengths.append(0)
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action):
+        self.actions.append(np.array(action, np.float64))
+        self.lengths[-1] += 1
+        return self.env.step(action)
+
+
+class StateDecoder:
+    """A frozen stand-in VLA for the exploration hand's 4-d action: tanh(noise W + the pad position)."""
+
+    chunk_size, instruction = 5, ""
+
+    def __init__(self) -> None:
+        self.weight = torch.randn(4, 4, generator=torch.Generator().manual_seed(0))
+
+    def decode(self, obs, noise):
+        state = torch.as_tensor(np.asarray(obs["state"][:4], np.float32))
+        return torch.tanh(noise @ self.weight + state)
+
+
+QUERY, ROLLOUT_EPISODE = 5, 12  # chunks of 5 env steps, 12-step episodes: chunks 5, 5, 2 (cut by truncation)
+
+
+def _rollout_setup(seed: int = 0):
+    from policies.noise import NoiseSpace
+    from policies.steering_head import SteeringHead
+    from tacex_dsrl.config import EncoderConfig, SACConfig
+
+    env = ActionLog(tasks.make_env("explore/single", max_episode_steps=ROLLOUT_EPISODE, start_xy_range=0.0))
+    torch.manual_seed(seed)
+    head = SteeringHead(
+        spec_of(env.observation_space, ("tactile", "state")),
+        NoiseSpace("tiled", StateDecoder.chunk_size, 4),
+        EncoderConfig(tactile_hidden=(8,), tactile_latent_dim=4),
+        SACConfig(hidden=(8,)),
+    )
+    return env, StateDecoder(), head
+
+
+@pytest.fixture(scope="module")
+def rollout(tmp_path_factory):
+    from policies.export import export_rollouts
+
+    env, decoder, head = _rollout_setup()
+    out = tmp_path_factory.mktemp("rollout") / "ds"
+    try:
+        _, stats = export_rollouts(env, decoder, head, out, episodes=3, query_frequency=QUERY, seed=7)
+    finally:
+        env.close()
+    return out, env, decoder, head, stats
+
+
+def test_a_rollout_export_holds_every_executed_env_step_with_its_chunks_noise(rollout):
+    out, log, decoder, head, stats = rollout
+    ds = LeRobotDataset("local/ds", root=out)
+    # every env step, not only the chunk queries: 3 episodes of 12 steps
+    assert len(ds) == len(log.actions) == sum(s.steps for s in stats) == 3 * ROLLOUT_EPISODE
+    assert ds.meta.total_episodes == 3 and ds.fps == 20
+    assert [int(ds.meta.episodes[k]["length"]) for k in range(3)] == log.lengths == [s.steps for s in stats]
+    assert {"action", "action.noise", "observation.state", "observation.tactile"} <= set(ds.features)
+    for i in range(len(ds)):
+        frame = ds[i]
+        t = i % ROLLOUT_EPISODE
+        assert frame["episode_index"].item() == i // ROLLOUT_EPISODE and frame["frame_index"].item() == t
+        np.testing.assert_array_equal(frame["action"].numpy(), log.actions[i].astype(np.float32))
+        assert frame["action.chunk_step"].item() == t % QUERY
+        assert frame["next.truncated"].item() == (t == ROLLOUT_EPISODE - 1) and not frame["next.done"].item()
+        if t % QUERY == 0:  # a query: the head's w for this observation, and the chunk the decoder makes from it
+            obs = {"state": frame["observation.state"].numpy(), "tactile": frame["observation.tactile"].numpy()}
+            with torch.no_grad():
+                w, _ = head(head.observation(obs), True)
+            np.testing.assert_allclose(frame["action.noise"].numpy(), w[0].numpy(), rtol=0, atol=1e-6)
+            chunk = decoder.decode(obs, head.noise_space.to_noise(frame["action.noise"][None])).numpy()[0]
+        else:  # within a chunk: the same noise, the chunk's next action
+            np.testing.assert_array_equal(frame["action.noise"].numpy(), ds[i - 1]["action.noise"].numpy())
+        np.testing.assert_allclose(frame["action"].numpy(), chunk[t % QUERY], rtol=0, atol=1e-5)
+    # episode i resets with seed 7 + i: the first observations differ between episodes
+    assert not np.array_equal(ds[0]["observation.state"].numpy(), ds[ROLLOUT_EPISODE]["observation.state"].numpy())
+
+
+def test_a_rollout_dataset_feeds_a_policy_dataloader(rollout):
+    out = rollout[0]
+    horizon = [k / 20 for k in range(QUERY)]
+    ds = LeRobotDataset("local/ds", root=out, delta_timestamps={"action": horizon})
+    loader = torch.utils.data.DataLoader(ds, batch_size=8, shuffle=True, generator=torch.Generator().manual_seed(0))
+    seen = 0
+    for batch in loader:
+        assert batch["action"].shape[1:] == (QUERY, 4) and batch["observation.tactile"].shape[1:] == (32, 64, 3)
+        ends = (batch["index"] // ROLLOUT_EPISODE + 1) * ROLLOUT_EPISODE
+        padded = batch["index"][:, None] + torch.arange(QUERY)[None] >= ends[:, None]
+        assert torch.equal(batch["action_is_pad"], padded)
+        seen += len(batch["index"])
+    assert seen == 3 * ROLLOUT_EPISODE
+
+
+def test_a_rollout_behind_a_force_cap_records_the_actions_the_cap_let_through(tmp_path):
+    from policies.export import export_rollouts
+    from tasks.safety import ForceCap
+
+    env, decoder, head = _rollout_setup(seed=1)
+    try:
+        export_rollouts(env, decoder, head, tmp_path / "ds", 2, QUERY, wrap=lambda recorded: ForceCap(recorded, 5.0))
+    finally:
+        env.close()
+    ds = LeRobotDataset("local/ds", root=tmp_path / "ds")
+    actions = np.stack([ds[i]["action"].numpy() for i in range(len(ds))])
+    np.testing.assert_array_equal(actions, np.stack([a.astype(np.float32) for a in env.actions]))
+    decoded = []
+    for i in range(len(ds)):
+        frame = ds[i]
+        if frame["action.chunk_step"].item() == 0:
+            obs = {"state": frame["observation.state"].numpy()}
+            chunk = decoder.decode(obs, head.noise_space.to_noise(frame["action.noise"][None])).numpy()[0]
+        decoded.append(chunk[frame["action.chunk_step"].item()])
+    # the cap limits how far a closing grip may go past the fingers: some executed grips are not the decoded ones
+    assert (actions[:, 3] < np.stack(decoded)[:, 3] - 1e-3).any()
+
+
+def test_a_rollout_export_refuses_bad_input_in_one_sentence(tmp_path):
+    from policies.export import export_rollouts
+
+    env, decoder, head = _rollout_setup()
+    try:
+        with pytest.raises(UserError, match="--episodes must be an integer >= 1"):
+            export_rollouts(env, decoder, head, tmp_path / "a", 0, QUERY)
+        with pytest.raises(UserError, match="chunk of 5 actions"):
+            export_rollouts(env, decoder, head, tmp_path / "a", 1, 6)
+        (tmp_path / "used").mkdir()
+        (tmp_path / "used" / "x").write_text("")
+        with pytest.raises(UserError, match="exists and is not empty"):
+            export_rollouts(env, decoder, head, tmp_path / "used", 1, QUERY)
+    finally:
+        env.close()
+    assert not (tmp_path / "a").exists()
