@@ -12,19 +12,31 @@ learner sees differs. Each level trains a (0,1,0) learner's ensemble with
 sigma^iota(contact)/sigma^iota(free), the AUC P(bonus(contact) > bonus(free))
 and d' (mean separation in free-space stds).
 
+``--denoise 0,4`` measures each level twice on the same physics and the same
+noise draws: raw (0), and behind the calibrated deadband denoiser
+``denoise=4`` (`tasks.tactile_noise`: per-taxel tare and noise std from
+free-space readings at each reset; values within 4 stds read zero). ``--json``
+writes every (level, arm, seed) row, for experiments/noise_study.sh's table,
+and a re-run with the same file measures only the rows it lacks. Without
+noise the denoiser passes every reading unchanged (its calibrated std is 0),
+so the denoised arm at level 0 is the raw one and is not measured twice.
+
 For scale: a 0.1 kg object resting on a pad reads 0.98 N summed over its
 cells, so a single taxel of a light contact reads a few hundredths of a
 newton to a few tenths, and the 40 N squeeze of the cube about 0.3 N per taxel
 at most (tasks/safety.py).
 
 Usage:
-    MUJOCO_GL=egl python benchmarks/tactile_noise_gain.py [--levels 0,0.01,0.03,0.1,0.3] [--seeds 0] [--updates 400]
+    MUJOCO_GL=egl python benchmarks/tactile_noise_gain.py [--levels 0,0.01,0.03,0.1] [--seeds 0,1,2]
+        [--denoise 0,4] [--updates 400] [--json rows.json]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -38,10 +50,10 @@ from tasks.tactile_noise import TactileNoise, TactileNoiseConfig
 GRASP_EVERY = 20
 
 
-def noisy_buffer(sigma: float, seed: int, episodes: int):
-    """The mixed contact/free data of `gain_separation` seen through ``gaussian=sigma`` tactile noise."""
+def noisy_buffer(sigma: float, seed: int, episodes: int, k: float = 0.0):
+    """The mixed contact/free data of `gain_separation` seen through ``gaussian=sigma`` (and ``denoise=k``)."""
     env = tasks.make_env("explore/single", images=False, max_episode_steps=ScriptedGrasp.LENGTH, seed=seed)
-    env = TactileNoise(env, TactileNoiseConfig(gaussian=sigma), seed=seed)
+    env = TactileNoise(env, TactileNoiseConfig(gaussian=sigma, denoise=k), seed=seed)
     spec = spec_of(env.observation_space, ("tactile", "state"))
     steps = episodes * ScriptedGrasp.LENGTH
     buffer = make_buffer(spec, 4, 1, steps, seed)
@@ -58,37 +70,61 @@ def noisy_buffer(sigma: float, seed: int, episodes: int):
     return buffer
 
 
+def arm_name(k: float) -> str:
+    """``raw`` for no denoiser, else ``denoise=K``."""
+    return f"denoise={k:g}" if k else "raw"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--levels", default="0,0.01,0.03,0.1,0.3", help="Gaussian noise stds in newtons")
+    parser.add_argument("--levels", default="0,0.01,0.03,0.1", help="Gaussian noise stds in newtons")
     parser.add_argument("--seeds", default="0")
+    parser.add_argument("--denoise", default="0", help="deadbands K of the denoiser, in noise stds (0: raw)")
     parser.add_argument("--updates", type=int, default=400)
     parser.add_argument("--episodes", type=int, default=60)
     parser.add_argument("--aggregation", default="norm", choices=("norm", "log_ratio"))
+    parser.add_argument("--json", type=Path, default=None, help="write every (level, arm, seed) row here")
     args = parser.parse_args()
     torch.set_num_threads(1)
     levels, seeds = [float(x) for x in args.levels.split(",")], [int(s) for s in args.seeds.split(",")]
+    arms = [float(k) for k in args.denoise.split(",")]
     start = time.perf_counter()
-    rows = {}
+    per_seed: list[dict] = json.loads(args.json.read_text()) if args.json and args.json.exists() else []
+    done = {(r["noise"], r["arm"], r["seed"]) for r in per_seed}  # a re-run with the same --json resumes
     for sigma in levels:
-        runs = [
-            measure(args.aggregation, noisy_buffer(sigma, seed, args.episodes), args.updates, seed) for seed in seeds
-        ]
-        rows[sigma] = {k: (float(np.mean([r[k] for r in runs])), float(np.std([r[k] for r in runs]))) for k in runs[0]}
+        for seed in seeds:  # seed by seed, each with every arm: a stopped run keeps paired rows
+            for k in arms:
+                if (sigma, arm_name(k), seed) in done or (k and not sigma):  # no noise: the denoiser passes all
+                    continue
+                row = measure(args.aggregation, noisy_buffer(sigma, seed, args.episodes, k), args.updates, seed)
+                per_seed.append({"noise": sigma, "arm": arm_name(k), "seed": seed, **row})
+                if args.json:  # rewritten after each row: a stopped run keeps what it measured
+                    args.json.write_text(json.dumps(per_seed, indent=1))
     print(
         f"explore/single, {args.episodes} episodes per seed (1 scripted grasp per {GRASP_EVERY}), seeds {args.seeds}, "
-        f"{args.updates} updates, aggregation {args.aggregation}, Gaussian tactile noise; mean over seeds "
+        f"{args.updates} updates, aggregation {args.aggregation}, Gaussian tactile noise; mean (s.e.) over seeds "
         f"({time.perf_counter() - start:.0f} s)"
     )
     keys = ["sigma contact", "sigma free", "sigma ratio", "AUC", "d'"]
-    print(f"{'noise (N)':>10s} " + " ".join(f"{k:>13s}" for k in keys))
-    for sigma, row in rows.items():
-        print(f"{sigma:10.3g} " + " ".join(f"{row[k][0]:13.3f}" for k in keys))
-    clean = rows[levels[0]]["sigma ratio"][0]
-    for sigma, row in rows.items():
+    print(f"{'noise (N)':>10s} {'arm':>11s} " + " ".join(f"{k:>15s}" for k in keys))
+    table = {}
+    for sigma in levels:
+        for k in arms:
+            rs = [r for r in per_seed if r["noise"] == sigma and r["arm"] == arm_name(0 if not sigma else k)]
+            rs = [r for r in rs if r["seed"] in seeds]
+            m = {
+                key: (float(np.mean([r[key] for r in rs])), float(np.std([r[key] for r in rs]) / np.sqrt(len(rs))))
+                for key in keys
+            }
+            table[sigma, k] = m
+            print(
+                f"{sigma:10.3g} {arm_name(k):>11s} " + " ".join(f"{m[key][0]:8.3f} ({m[key][1]:.3f})" for key in keys)
+            )
+    clean = table[levels[0], arms[0]]["sigma ratio"][0]
+    for (sigma, k), m in table.items():
         print(
-            f"noise {sigma:g} N: sigma ratio {row['sigma ratio'][0]:.2f} ({row['sigma ratio'][0] / clean:.2f}x of "
-            f"noise {levels[0]:g}), AUC {row['AUC'][0]:.3f}"
+            f"noise {sigma:g} N {arm_name(k)}: sigma ratio {m['sigma ratio'][0]:.2f} "
+            f"({m['sigma ratio'][0] / clean:.2f}x of noise {levels[0]:g} {arm_name(arms[0])}), AUC {m['AUC'][0]:.3f}"
         )
 
 

@@ -25,6 +25,23 @@ order, the order a reading passes through a real sensor's chain:
 5. **dead**: a fixed random set of ``round(dead * rows * cols)`` taxels reads
    zero on all channels (broken taxels: nothing, not even noise, gets through).
 
+Denoiser (``denoise=K``, optionally ``calib=N``): the host's
+per-taxel noise model, applied to the corrupted reading before the agent sees
+it. It is calibrated, not told the noise level: at every reset (each episode
+starts with the hand in free space, as a robot tares its sensor) it reads the
+unloaded sensor ``calib`` times (the corruption chain above on a zero force
+map: the current gains, drift offset, dead set, fresh read-out noise) and
+estimates each taxel's and channel's mean ``mu`` (the tare) and std ``s``.
+A reading then becomes ``x - mu`` where ``|x - mu| > K * s`` and exactly 0
+elsewhere (a calibrated deadband), so free-space noise reads zero and a
+contact above the noise passes, minus the tare. It is per taxel on purpose:
+the exploration scenes' pads have isolated taxel sites (64 per pad, spread over
+the 32 x 32 cells with empty cells between them), so a spatial average would
+dilute a contact as much as the noise. On a noise-free sensor ``s = 0`` and
+the deadband passes every nonzero reading unchanged. The calibration draws from
+its own stream, so the denoised run sees exactly the noise draws of the raw run
+with the same seed (a paired comparison).
+
 Seeding. The wrapper owns a numpy Generator. A reset that gets a seed (or the
 first reset, which falls back to the wrapper's ``seed``) reseeds it from
 ``SeedSequence(seed, spawn_key=(SEED_SALT,))``, independent of the env's own
@@ -56,10 +73,13 @@ from tacex_dsrl.errors import UserError
 
 DRIFT_MODES = ("step", "episode")
 ORDER = ("gain", "drift", "gaussian", "saturate", "dead")  # the order `corrupt` applies them in
+DENOISE_KEYS = ("denoise", "calib")  # the denoiser's settings, applied after `ORDER`
+CALIB_SALT = 1  # second spawn key of the calibration stream, beside SEED_SALT
 SEED_SALT = 0x7AC7  # spawn key of the wrapper's stream: distinct from the env's own use of the same seed
 SPEC_HELP = (
     "a comma-separated list of gaussian=STD, gain=STD, drift=STD[:step|:episode], dead=FRACTION in [0, 1), "
-    "saturate=NEWTONS > 0 (or 'none'), such as 'gaussian=0.05,gain=0.1,drift=0.01:step,dead=0.02,saturate=5.0'"
+    "saturate=NEWTONS > 0 (or 'none'), and the calibrated deadband denoise=K > 0 stds [calib=READINGS >= 2], "
+    "such as 'gaussian=0.05,gain=0.1,drift=0.01:step,dead=0.02,saturate=5.0,denoise=4'"
 )
 
 
@@ -74,6 +94,8 @@ class TactileNoiseConfig:
         drift_mode: ``"step"`` (an increment every step) or ``"episode"`` (one per reset).
         dead: Fraction of taxels that read zero, in [0, 1).
         saturate: Force limit (N) every channel is clipped to, or None for no limit.
+        denoise: Deadband of the denoiser in calibrated noise stds per taxel and channel (0: no denoiser).
+        calib: Free-space readings the denoiser's calibration takes at each reset.
     """
 
     gaussian: float = 0.0
@@ -82,6 +104,8 @@ class TactileNoiseConfig:
     drift_mode: str = "step"
     dead: float = 0.0
     saturate: float | None = None
+    denoise: float = 0.0
+    calib: int = 64
 
     def __post_init__(self) -> None:
         for name in ("gaussian", "gain", "drift"):
@@ -96,11 +120,17 @@ class TactileNoiseConfig:
             isinstance(self.saturate, (int, float)) and math.isfinite(self.saturate) and self.saturate > 0
         ):
             raise UserError(f"tactile noise saturate={self.saturate!r} must be a force limit > 0 newtons")
+        if not (isinstance(self.denoise, (int, float)) and math.isfinite(self.denoise) and self.denoise >= 0):
+            raise UserError(f"tactile denoise={self.denoise!r} must be a deadband > 0 in noise stds (0: off)")
+        if isinstance(self.calib, bool) or not isinstance(self.calib, int) or self.calib < 2:
+            raise UserError(f"tactile denoise calib={self.calib!r} must be a whole number of readings >= 2")
+        if not self.denoise and self.calib != TactileNoiseConfig.calib:
+            raise UserError("tactile denoise calib= sets the denoiser's calibration: add denoise=K, such as denoise=4")
 
     @property
     def active(self) -> bool:
         """True if any corruption is on."""
-        return any((self.gaussian, self.gain, self.drift, self.dead)) or self.saturate is not None
+        return any((self.gaussian, self.gain, self.drift, self.dead, self.denoise)) or self.saturate is not None
 
     def to_spec(self) -> str:
         """The spec string `parse_noise_spec` reads back into this config ("none" if nothing is on)."""
@@ -109,6 +139,8 @@ class TactileNoiseConfig:
         parts += [f"drift={self.drift:g}:{self.drift_mode}"] if self.drift else []
         parts += [f"dead={self.dead:g}"] if self.dead else []
         parts += [f"saturate={self.saturate:g}"] if self.saturate is not None else []
+        parts += [f"denoise={self.denoise:g}"] if self.denoise else []
+        parts += [f"calib={self.calib}"] if self.calib != TactileNoiseConfig.calib else []
         return ",".join(parts) or "none"
 
 
@@ -120,11 +152,19 @@ def _number(key: str, text: str) -> float:
     return value
 
 
+def _whole(key: str, text: str) -> int:
+    value = _number(key, text)
+    if not value.is_integer():
+        raise UserError(f"tactile denoise {key}={text!r} must be a whole number; the spec is {SPEC_HELP}")
+    return int(value)
+
+
 def parse_noise_spec(text: str | None) -> TactileNoiseConfig:
     """Parses a ``--tactile-noise`` spec such as ``"gaussian=0.05,gain=0.1,drift=0.01:step,dead=0.02,saturate=5.0"``.
 
     Keys may come in any order, each at most once; ``""`` or ``"none"`` turns
-    everything off. ``drift=STD`` alone random-walks per step.
+    everything off. ``drift=STD`` alone random-walks per step. ``denoise=K``
+    (with ``calib=N``) adds the calibrated deadband denoiser.
 
     Args:
         text: The spec.
@@ -143,7 +183,7 @@ def parse_noise_spec(text: str | None) -> TactileNoiseConfig:
         key, sep, value = (s.strip() for s in part.partition("="))
         if not sep or not key or not value:
             raise UserError(f"tactile noise spec part {part.strip()!r} is not KEY=VALUE; the spec is {SPEC_HELP}")
-        if key not in ("gaussian", "gain", "drift", "dead", "saturate"):
+        if key not in (*ORDER, *DENOISE_KEYS):
             raise UserError(f"unknown tactile noise {key!r}; the spec is {SPEC_HELP}")
         if key in values:
             raise UserError(f"tactile noise {key!r} is given twice in {text!r}; give each corruption once")
@@ -155,7 +195,10 @@ def parse_noise_spec(text: str | None) -> TactileNoiseConfig:
                     f"tactile noise drift mode {mode.strip()!r} is not one of {', '.join(DRIFT_MODES)}; "
                     "write drift=STD:step or drift=STD:episode"
                 )
-        values[key] = None if key == "saturate" and value.lower() == "none" else _number(key, value)
+        if key == "calib":
+            values[key] = _whole(key, value)
+        else:
+            values[key] = None if key == "saturate" and value.lower() == "none" else _number(key, value)
     return TactileNoiseConfig(**values)
 
 
@@ -227,6 +270,54 @@ def corrupt(reading: np.ndarray, cfg: TactileNoiseConfig, sensor: SensorState, r
     return x.astype(np.float32)
 
 
+@dataclass
+class Calibration:
+    """The denoiser's free-space statistics of one sensor, per taxel and channel.
+
+    Args:
+        mean: (rows, cols, channels) tare in newtons.
+        std: (rows, cols, channels) read-out noise std in newtons.
+    """
+
+    mean: np.ndarray
+    std: np.ndarray
+
+
+def calibrate(
+    cfg: TactileNoiseConfig, sensor: SensorState, shape: tuple[int, int, int], rng: np.random.Generator
+) -> Calibration:
+    """The denoiser's tare and noise std from ``cfg.calib`` unloaded readings of the sensor as it is now.
+
+    Each reading is what the hand in free space reads: `corrupt` of a zero force
+    map (this sensor's gains, drift offset and dead set; fresh read-out noise from
+    ``rng``).
+
+    Args:
+        cfg: Corruption levels and the denoiser's ``calib``.
+        sensor: The sensor (its offset does not walk during the calibration).
+        shape: (rows, cols, channels) of the force map.
+        rng: The calibration stream (not the sensor's, so the sensor's noise draws do not depend on it).
+    """
+    zero = np.zeros(shape, np.float32)
+    readings = np.stack([corrupt(zero, cfg, sensor, rng) for _ in range(cfg.calib)])
+    return Calibration(readings.mean(0).astype(np.float32), readings.std(0, ddof=1).astype(np.float32))
+
+
+def denoise(reading: np.ndarray, cfg: TactileNoiseConfig, calibration: Calibration) -> np.ndarray:
+    """The denoiser: subtract the tare and zero every value within ``cfg.denoise`` calibrated stds of it.
+
+    Args:
+        reading: (rows, cols, channels) corrupted force map in newtons.
+        cfg: The denoiser's deadband ``denoise``.
+        calibration: The tare and noise std (`calibrate`).
+
+    Returns:
+        A new float32 map: ``x - mean`` where it exceeds ``denoise * std`` in magnitude, else 0.
+    """
+    y = np.asarray(reading, np.float32) - calibration.mean
+    return np.where(np.abs(y) > cfg.denoise * calibration.std, y, np.float32(0.0)).astype(np.float32)
+
+
 class TactileNoise(gym.Wrapper):
     """Corrupts an env's tactile force map (see the module docstring for the models, their order and seeding).
 
@@ -255,17 +346,30 @@ class TactileNoise(gym.Wrapper):
         self.shape, self.n_pads, self.key, self.seed = tuple(space.shape), n_pads, key, seed
         self.rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SEED_SALT,)))
         self.sensor = draw_sensor(self.cfg, self.shape, n_pads, self.rng)
+        self.calib_rng = self._calibration_stream(seed)
+        self.calibration: Calibration | None = None
         self._seeded = False
 
+    @staticmethod
+    def _calibration_stream(seed: int) -> np.random.Generator:
+        return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SEED_SALT, CALIB_SALT)))
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        """Resets the env; a seed (or the first reset) reseeds and redraws the sensor; returns (obs, info)."""
+        """Resets the env; a seed (or the first reset) reseeds and redraws the sensor; the denoiser recalibrates.
+
+        Returns:
+            (obs, info) of the env, the reading corrupted (and denoised).
+        """
         obs, info = self.env.reset(seed=seed, options=options)
         if seed is not None or not self._seeded:
             s = self.seed if seed is None else seed
             self.rng = np.random.default_rng(np.random.SeedSequence(s, spawn_key=(SEED_SALT,)))
             self.sensor, self._seeded = draw_sensor(self.cfg, self.shape, self.n_pads, self.rng), True
+            self.calib_rng = self._calibration_stream(s)
         if self.cfg.drift_mode == "episode":
             walk_drift(self.cfg, self.sensor, self.rng)
+        if self.cfg.denoise:
+            self.calibration = calibrate(self.cfg, self.sensor, self.shape, self.calib_rng)
         return self._apply(obs, info)
 
     def step(self, action):
@@ -279,15 +383,29 @@ class TactileNoise(gym.Wrapper):
     def _apply(self, obs: dict, info: dict) -> tuple[dict, dict]:
         if not self.cfg.active:
             return obs, info
-        obs = {**obs, self.key: corrupt(obs[self.key], self.cfg, self.sensor, self.rng)}
+        obs = {**obs, self.key: self._read(obs[self.key])}
         if info.get("tactile_peak") is not None:
-            info = {**info, "tactile_peak": corrupt(info["tactile_peak"], self.cfg, self.sensor, self.rng)}
+            info = {**info, "tactile_peak": self._read(info["tactile_peak"])}
         return obs, info
 
+    def _read(self, reading: np.ndarray) -> np.ndarray:
+        x = corrupt(reading, self.cfg, self.sensor, self.rng)
+        if self.cfg.denoise:
+            if self.calibration is None:
+                raise UserError("the tactile denoiser reads a sensor that was never reset; call reset() first")
+            x = denoise(x, self.cfg, self.calibration)
+        return x
+
     def get_sensor_state(self) -> dict:
-        """The sensor and its generator as JSON-ready values (lists of exact float32 values), for exact resume."""
+        """The sensor, its generators and the denoiser's calibration as JSON-ready values, for exact resume.
+
+        Arrays are lists of exact float32 values; ``calibration`` is None before the first reset or without a denoiser.
+        """
+        cal = self.calibration
         return {
             "rng": self.rng.bit_generator.state,
+            "calib_rng": self.calib_rng.bit_generator.state,
+            "calibration": None if cal is None else {"mean": cal.mean.tolist(), "std": cal.std.tolist()},
             "seeded": self._seeded,
             **{f.name: getattr(self.sensor, f.name).tolist() for f in fields(SensorState)},
         }
@@ -295,6 +413,12 @@ class TactileNoise(gym.Wrapper):
     def set_sensor_state(self, state: dict) -> None:
         """Restores what `get_sensor_state` returned (also after a JSON round trip)."""
         self.rng.bit_generator.state = state["rng"]
+        if "calib_rng" in state:  # absent in checkpoints written before the denoiser existed
+            self.calib_rng.bit_generator.state = state["calib_rng"]
+        cal = state.get("calibration")
+        self.calibration = (
+            None if cal is None else Calibration(*(np.array(cal[k], np.float32) for k in ("mean", "std")))
+        )
         self._seeded = bool(state["seeded"])
         self.sensor = SensorState(
             np.array(state["gains"], np.float32), np.array(state["offset"], np.float32), np.array(state["dead"], bool)

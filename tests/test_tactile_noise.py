@@ -1,4 +1,8 @@
-"""Tactile corruption: each model does what it says, in the documented order, seeded; bad specs fail in one sentence."""
+"""Tactile corruption: each model does what it says, in the documented order, seeded; bad specs fail in one sentence.
+
+The calibrated deadband denoiser (``denoise=K``): noise-only maps read zero, a real contact's taxels pass, the tare
+removes an offset, a clean sensor passes unchanged, it sees the raw run's noise draws, and it resumes bit for bit.
+"""
 
 from __future__ import annotations
 
@@ -14,6 +18,9 @@ from tasks.tactile_noise import (
     ORDER,
     TactileNoise,
     TactileNoiseConfig,
+    calibrate,
+    denoise,
+    draw_sensor,
     parse_noise_spec,
     wrap_tactile_noise,
 )
@@ -191,6 +198,9 @@ def test_spec_parses_in_any_order_and_round_trips():
     assert parse_noise_spec(cfg.to_spec()) == cfg
     assert parse_noise_spec("none") == parse_noise_spec("") == TactileNoiseConfig()
     assert not TactileNoiseConfig().active and parse_noise_spec("drift=0.1").drift_mode == "step"
+    cfg = parse_noise_spec("gaussian=0.1,calib=100,denoise=4")
+    assert cfg == TactileNoiseConfig(gaussian=0.1, denoise=4.0, calib=100) and parse_noise_spec(cfg.to_spec()) == cfg
+    assert parse_noise_spec("denoise=3").active and parse_noise_spec("denoise=3").to_spec() == "denoise=3"
 
 
 @pytest.mark.parametrize(
@@ -205,6 +215,12 @@ def test_spec_parses_in_any_order_and_round_trips():
         ("dead=1.0", "fraction in [0, 1)"),
         ("saturate=0", "force limit > 0"),
         ("gain=nan", "finite number"),
+        ("denoise=-1", "must be a deadband > 0"),
+        ("denoise=abc", "'abc' is not a number"),
+        ("gaussian=0.1,calib=16", "add denoise=K"),
+        ("denoise=4,calib=1", "whole number of readings >= 2"),
+        ("denoise=4,calib=2.5", "must be a whole number"),
+        ("denoise=4,denoise=3", "given twice"),
     ],
 )
 def test_bad_specs_say_one_sentence(spec, says):
@@ -258,6 +274,112 @@ def test_exploration_scene_sees_noise_while_its_contact_metrics_stay_true():
         np.testing.assert_array_equal(c_state, n_state)
         np.testing.assert_array_equal(n_true, c_true)
         assert np.abs(n_obs - n_true).std() > 0.02
+
+
+def contact_map(force: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """A pad contact: ``force`` newtons on the normal channel of a patch of isolated taxels per pad."""
+    value = np.zeros(SHAPE, np.float32)
+    patch = np.zeros(SHAPE[:2], bool)
+    patch[8:20:3, 4:28:4] = patch[8:20:3, 36:60:4] = True
+    value[patch, 0] = force
+    return value, patch
+
+
+def test_denoiser_zeroes_noise_only_maps_and_keeps_a_contacts_taxels():
+    raw = readings(TactileNoise(ForceMapEnv(0.0), "gaussian=0.05"), 50)
+    assert np.mean(raw != 0) > 0.99, "without the denoiser free-space noise reads everywhere"
+    free = readings(TactileNoise(ForceMapEnv(0.0), "gaussian=0.05,denoise=5"), 50)
+    assert np.count_nonzero(free) <= 5, "5 calibrated stds: about one element in a million passes"
+    value, patch = contact_map(0.5)
+    x = readings(TactileNoise(ForceMapEnv(value), "gaussian=0.05,denoise=4"), 50)
+    assert np.all(x[:, patch, 0] != 0), "0.5 N is 10 stds: every contact taxel passes on every step"
+    assert x[:, patch, 0].mean() == pytest.approx(0.5, abs=0.01), "and keeps its force"
+    assert np.mean(x[:, ~patch] != 0) < 1e-3 and np.mean(x[:, patch, 1:] != 0) < 1e-3
+    # a contact within the deadband is lost: the denoiser cannot see below the noise
+    weak, patch = contact_map(0.1)
+    assert np.mean(readings(TactileNoise(ForceMapEnv(weak), "gaussian=0.05,denoise=4"), 20)[:, patch, 0] != 0) < 0.1
+
+
+def test_denoiser_calibrates_the_noise_std_per_taxel_and_tares_the_offset():
+    cfg = TactileNoiseConfig(gaussian=0.05, drift=0.2, denoise=4, calib=400)
+    rng = np.random.default_rng(0)
+    sensor = draw_sensor(cfg, SHAPE, 2, rng)
+    sensor.offset[:] = rng.normal(0, 0.2, SHAPE).astype(np.float32)
+    cal = calibrate(cfg, sensor, SHAPE, rng)
+    np.testing.assert_allclose(cal.mean, sensor.offset, atol=5 * 0.05 / np.sqrt(400))
+    assert cal.std.mean() == pytest.approx(0.05, rel=0.01) and cal.std.std() < 0.005
+    x = rng.normal(0, 0.3, SHAPE).astype(np.float32)
+    y = x - cal.mean
+    np.testing.assert_array_equal(denoise(x, cfg, cal), np.where(np.abs(y) > 4 * cal.std, y, 0))
+    # per episode drift without read-out noise: the tare at each reset removes it exactly
+    value, patch = contact_map(0.5)
+    env = TactileNoise(ForceMapEnv(value), "drift=0.2:episode,denoise=4")
+    for seed in (0, None, None):
+        x = readings(env, 3, seed=seed)
+        assert np.abs(env.sensor.offset).mean() > 0.1
+        np.testing.assert_allclose(x, np.broadcast_to(value, x.shape), atol=1e-6)
+    # dead taxels stay zero; a clean sensor's map passes unchanged
+    cfg = TactileNoiseConfig(dead=0.1, gaussian=0.05, denoise=4)
+    sensor = draw_sensor(cfg, SHAPE, 2, rng)
+    assert np.all(calibrate(cfg, sensor, SHAPE, rng).std[sensor.dead] == 0)
+    np.testing.assert_array_equal(readings(TactileNoise(ForceMapEnv(value), "denoise=4"), 3), np.stack([value] * 4))
+
+
+def test_denoiser_sees_the_raw_runs_noise_and_is_seeded():
+    value, _ = contact_map(0.3)
+    raw_env, dn_env = (
+        TactileNoise(ForceMapEnv(value), "gaussian=0.1"),
+        TactileNoise(ForceMapEnv(value), "gaussian=0.1,denoise=3"),
+    )
+    raw, dn = readings(raw_env, 20, seed=7), readings(dn_env, 20, seed=7)
+    passed = dn != 0
+    assert 0.001 < passed.mean() < 0.1
+    tare = dn_env.calibration.mean
+    np.testing.assert_allclose(dn[passed], (raw - tare)[passed], atol=1e-6)
+    assert np.all(np.abs(raw - tare)[~passed] <= 3 * np.broadcast_to(dn_env.calibration.std, raw.shape)[~passed])
+    again = readings(TactileNoise(ForceMapEnv(value), "gaussian=0.1,denoise=3"), 20, seed=7)
+    other = readings(TactileNoise(ForceMapEnv(value), "gaussian=0.1,denoise=3"), 20, seed=8)
+    np.testing.assert_array_equal(dn, again)
+    assert not np.array_equal(dn, other)
+
+
+def test_denoised_sensor_resumes_bit_for_bit():
+    spec = "gaussian=0.05,drift=0.01:step,dead=0.02,denoise=3"
+    value, _ = contact_map(0.3)
+    env = TactileNoise(ForceMapEnv(value), spec)
+    whole, after = readings(env, 10), readings(env, 4, seed=None)
+    env = TactileNoise(ForceMapEnv(value), spec)
+    readings(env, 4)
+    state = json.loads(json.dumps(env.get_sensor_state()))
+    resumed = TactileNoise(ForceMapEnv(value), spec, seed=99)
+    resumed.reset(seed=1)
+    resumed.set_sensor_state(state)
+    rest = np.stack([resumed.step(np.zeros(1))[0]["tactile"] for _ in range(6)])
+    np.testing.assert_array_equal(rest, whole[5:])
+    np.testing.assert_array_equal(readings(resumed, 4, seed=None), after)  # the next reset recalibrates alike
+
+
+def test_denoiser_in_the_exploration_scene_reads_zero_in_free_space_and_keeps_pad_contact():
+    pytest.importorskip("mujoco")
+    import tasks
+    from tasks.explore.scripted import ScriptedGrasp
+
+    env = TactileNoise(tasks.make_env("explore/single", images=False, start_xy_range=0.0), "gaussian=0.05,denoise=4")
+    obs, _ = env.reset(seed=1)
+    grasp = ScriptedGrasp(env.unwrapped, 0)
+    grasp.reset()
+    free, kept = [], []
+    for _ in range(ScriptedGrasp.LENGTH):
+        obs, _, _, _, info = env.step(grasp(obs))
+        true = env.unwrapped.reader.read_pair(env.unwrapped.data)
+        if not np.any(true):
+            free.append(np.count_nonzero(obs["tactile"]))
+        elif info["pad_contact"][0]:
+            kept.append(np.mean(obs["tactile"][true[..., 0] != 0, 0] != 0))
+    env.close()
+    assert len(free) > 10 and len(kept) > 10, "the scripted grasp has free-space and pad-contact steps"
+    assert np.mean(free) < 5, "of 6144 values, free-space noise passes a handful at most"
+    assert np.mean(kept) > 0.9, "the grasp's taxels (about 0.3 N, 6 stds) pass"
 
 
 @pytest.mark.slow
