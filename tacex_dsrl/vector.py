@@ -25,6 +25,7 @@ This module never imports ``tasks``; callers pass the env factory in.
 from __future__ import annotations
 
 import multiprocessing as mp
+import pickle
 import signal
 import traceback
 import weakref
@@ -132,6 +133,7 @@ class EnvPool:
 
     Raises:
         UserError: ``n < 1`` or an unknown start method.
+        TypeError: ``make_env`` does not pickle.
         RuntimeError: A worker failed to build its env or died while starting.
     """
 
@@ -142,6 +144,13 @@ class EnvPool:
             raise UserError(f"the number of envs must be an integer >= 1, got {n!r}")
         if context not in CONTEXTS:
             raise UserError(f"unknown multiprocessing start method {context!r}; accepted: {', '.join(CONTEXTS)}")
+        try:
+            pickle.dumps(make_env)
+        except (pickle.PicklingError, AttributeError, TypeError) as err:
+            raise TypeError(
+                f"make_env {make_env!r} cannot be sent to a worker process ({err}); pass a module-level "
+                "function or a functools.partial of one"
+            ) from None
         ctx: Any = mp.get_context(context)  # typeshed's BaseContext lacks Process
         self.n, self.timeout = n, timeout
         self._conns: list[Connection] = []

@@ -159,3 +159,27 @@ def test_explore_num_envs_runs_and_refuses_a_resume_with_another_n(tmp_path, cap
     assert "written with --num-envs 2, not 1" in err and len(err.strip().splitlines()) == 1
     assert main([*args, "--num-envs", "0"]) == 2
     assert "num_envs must be an integer from 1 to 1000, got 0" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_an_n_env_run_behind_a_noisy_capped_sensor_reports_the_safety_of_all_envs(tmp_path):
+    from app.explore import Selection, explore
+
+    chosen = Selection(
+        preset="short",
+        variants=("random",),
+        seeds=(1,),
+        steps=70,
+        out=tmp_path,
+        num_envs=2,
+        tactile_noise="gaussian=0.05",
+        max_contact_force=20.0,
+    )
+    explore(chosen, report=lambda line: None)
+    out = ex.run_dir(tmp_path, "single", "random", 1)
+    saved = json.loads((out / "explore.json").read_text())
+    # two envs: a round of two 30-step episodes, then the last 10 steps as two 5-step ones
+    assert saved["safety"]["steps"] == 70 and saved["safety"]["episodes"] == 4
+    assert len(saved["safety"]["peak_force"]) == 4 and saved["max_contact_force"] == 20.0
+    tactile = ReplayBuffer.load(out / "buffer.safetensors").fields["obs/tactile"]
+    assert (tactile != 0).mean() > 0.5  # the workers' envs are behind the noise

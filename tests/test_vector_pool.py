@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from tacex_dsrl.errors import UserError
-from tacex_dsrl.vector import EnvPool
+from tacex_dsrl.vector import EnvPool, EnvView
 
 EPISODE = 8
 
@@ -178,6 +178,19 @@ def test_bad_arguments_are_refused(pool):
         EnvPool(explore_env, 0)
     with pytest.raises(UserError, match="start method"):
         EnvPool(explore_env, 1, context="fork")
+    with pytest.raises(TypeError, match="module-level function or a functools.partial"):
+        EnvPool(lambda i: explore_env(i), 1)
+
+
+def test_an_env_view_is_one_env_of_the_pool(pool):
+    view, fresh = EnvView(pool, 1), explore_env(1, base=100)
+    try:
+        assert same(view.reset(seed=21)[0], fresh.reset(seed=21)[0])
+        act = np.array([0.5, -0.5, 0.2, 0.0], np.float32)
+        got, want = view.step(act), fresh.step(act)
+        assert same(got[0], want[0]) and got[1:4] == want[1:4]
+    finally:
+        fresh.close()
 
 
 def test_worker_exception_is_a_runtime_error_and_the_pool_goes_on():
@@ -195,7 +208,7 @@ def test_failures_while_building_are_reported():
     with pytest.raises(RuntimeError, match="env worker 1 failed: no such scene file for env 1"):
         EnvPool(broken_factory, 2)
     with pytest.raises(UserError, match="max-contact-force"):
-        EnvPool(refusing_factory, 1)
+        EnvPool(refusing_factory, 1, context="spawn")
 
 
 def test_dead_worker_is_an_error_not_a_hang():
@@ -221,7 +234,7 @@ SCRIPT = """
 import functools, sys, time
 sys.path.insert(0, {tests!r})
 from test_vector_pool import explore_env
-from tacex_dsrl.vector import EnvPool
+from tacex_dsrl.vector import EnvPool, EnvView
 
 if __name__ == "__main__":
     pool = EnvPool(explore_env, 2)
