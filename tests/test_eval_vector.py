@@ -122,6 +122,7 @@ def test_a_policy_that_acts_through_select_action_refuses_more_than_one_env(tmp_
 def test_eval_on_task_58_with_two_envs_matches_one_env(tmp_path, capsys):
     policy = pf.checkpoint("pi0")
     common = ["--policy", str(policy), "--task", "58", "--episodes", "3", "--seed", "4", "--max-episode-steps", "30"]
+    common += ["--tactile-noise", "gaussian=0.01", "--max-contact-force", "20"]  # built in every worker
     with pf.shrunk_pi0():
         assert main(["eval", *common, "--output", str(tmp_path / "one.json")]) == 0
         assert main(["eval", *common, "--num-envs", "2", "--output", str(tmp_path / "two.json")]) == 0
@@ -132,5 +133,9 @@ def test_eval_on_task_58_with_two_envs_matches_one_env(tmp_path, capsys):
     for a, b in zip(one["results"], two["results"], strict=True):
         assert (a["init_state_id"], a["steps"], a["success"]) == (b["init_state_id"], b["steps"], b["success"])
         assert a["episode_return"] == pytest.approx(b["episode_return"], abs=1e-6)
-    for key in ("episodes", "successes", "success_rate", "success_stderr", "task", "query_frequency"):
+    for key in ("episodes", "successes", "success_rate", "success_stderr", "task", "query_frequency", "tactile_noise"):
         assert one[key] == two[key], key
+    # the force cap's statistics, gathered from both workers: every episode and step, each episode's peak
+    assert two["safety"]["episodes"] == one["safety"]["episodes"] == 3
+    assert two["safety"]["steps"] == one["safety"]["steps"] == sum(r["steps"] for r in one["results"])
+    assert sorted(two["safety"]["peak_force"]) == pytest.approx(sorted(one["safety"]["peak_force"]), abs=1e-6)
