@@ -159,6 +159,20 @@ def run_config(run: Path) -> dict:
     return config
 
 
+def run_query_frequency(config: dict) -> int | None:
+    """Env steps per chunk of a DSRL run, or None if its config names no positive integer for it.
+
+    Args:
+        config: The run's ``config.json``: ``learner.train.query_frequency`` (SAC variants) or
+            ``run.query_frequency`` (dsrl-ppo).
+    """
+    train = (config.get("learner") or {}).get("train") or {}
+    for value in (train.get("query_frequency"), (config.get("run") or {}).get("query_frequency")):
+        if isinstance(value, int) and value >= 1:
+            return value
+    return None
+
+
 def export_dsrl_rollouts(req: ExportRequest):
     """Rolls the run's trained steering head out through its frozen VLA on its task; writes every executed step.
 
@@ -190,9 +204,12 @@ def export_dsrl_rollouts(req: ExportRequest):
             f"{str(run)!r} has no steering_head/ (written when `tacex-dsrl train` finishes; dppo writes policy/ "
             "instead); a rollout export needs the trained head"
         )
-    query = (config.get("learner") or {}).get("train", {}).get("query_frequency")
-    if not isinstance(query, int) or query < 1:
-        raise UserError(f"{str(run / 'config.json')!r} names no learner.train.query_frequency (env steps per chunk)")
+    query = run_query_frequency(config)
+    if query is None:
+        raise UserError(
+            f"{str(run / 'config.json')!r} names no learner.train.query_frequency or run.query_frequency "
+            "(env steps per chunk)"
+        )
     check_out(req.out)
     with user_input():
         device = resolve_device(req.device)

@@ -11,7 +11,7 @@ pytest.importorskip("lerobot")
 pytest.importorskip("mujoco")
 
 import tasks  # noqa: E402
-from app.export import ExportRequest, scene_relabel  # noqa: E402
+from app.export import ExportRequest, run_query_frequency, scene_relabel  # noqa: E402
 from cli.main import main  # noqa: E402
 from tacex_dsrl.config import TrainConfig  # noqa: E402
 from tacex_dsrl.errors import UserError  # noqa: E402
@@ -181,3 +181,10 @@ def test_episodes_need_a_dsrl_run_and_a_count_of_at_least_one(run_dir, tmp_path,
     assert main(["export", "--run", str(tmp_path / "dsrl"), "--out", str(tmp_path / "ds"), "--episodes", "1"]) == 2
     assert "is not a readable `tacex-dsrl train` config" in capsys.readouterr().err
     assert not (tmp_path / "ds").exists()
+
+
+def test_the_chunk_length_is_read_from_a_sac_or_a_ppo_run_config():
+    assert run_query_frequency({"learner": {"train": {"query_frequency": 20}}, "run": {}}) == 20
+    assert run_query_frequency({"learner": {"gamma": 0.999}, "run": {"query_frequency": 10}}) == 10  # dsrl-ppo
+    assert run_query_frequency({"learner": {"train": {"query_frequency": 0}}}) is None
+    assert run_query_frequency({}) is None
