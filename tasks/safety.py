@@ -51,7 +51,11 @@ Approach is only overridden after the fact: under uniform random actions in
 ``explore/single`` (3000 steps, hand over the cube) the episode peaks reached
 16.5 N at a 10 N cap and 23.8 N at 20 N (23.5 N uncapped), the hand or pads
 striking the cube within one step, and pad contact went from 1.4% of steps
-uncapped to 1.1% and 1.3%.
+uncapped to 1.1% and 1.3%. Under TacEx (0,1,0) exploration (preset short, 3
+seeds; ``experiments/results/safety``) a 10 N cap cut the episode peaks'
+95th percentile from 27.5 to 12.9 N and their maximum from 64 to 23 N, and
+steps over 10 N from 47 to 15 per 1000, at the cost of about 29% of the
+pad-contact steps (0.089 to 0.063 of all steps).
 
 Logging. Each step's ``info`` gets ``safety/force`` (summed normal force now),
 ``safety/intervened`` (this step's action was overridden), and the episode's
