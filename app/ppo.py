@@ -21,6 +21,7 @@ rounding, within the head's bounds (one outside them is clipped just inside).
 
 from __future__ import annotations
 
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -163,22 +164,18 @@ def dppo_decoder(decoder: Any, ppo: Any) -> Any:
     return dppo
 
 
-class _ChunkIsAction:
-    """A ``ChunkedEnv`` decoder whose step action is the env action chunk DPPO already sampled."""
-
-    @staticmethod
-    def decode(observation: Any, chunk: torch.Tensor) -> torch.Tensor:
-        return chunk
-
-
 def dppo_method(
     env, decoder, noise_space, dppo: Any, ppo: DPPOSettings, spec: ObservationSpec, run: PPORunConfig
 ) -> OnPolicyMethod:
     """DPPO as an ``OnPolicyMethod``: a ``DPPOLearner`` over ``dppo``'s chain, evaluated by LeRobot's sampler.
 
     Evaluation (and the base evaluation before any update) decodes i.i.d. Gaussian
-    x_0 with the policy's own sampler (``tacex_dsrl.dsrl.evaluate_base``), which after
-    ``dppo_decoder`` is the fine-tuned chain without per-step noise.
+    x_0 (``tacex_dsrl.dsrl.evaluate_base``, the same draws every time) with the chain
+    training samples from, without its per-step noise (``DPPODecoder.mean_decoder``:
+    the frozen snapshot for the early steps, the trained parameters for the last
+    ``finetune_steps``). Before any update that is the policy's own LeRobot sampler;
+    the saved ``policy/`` runs the trained parameters at every step, which is the
+    same policy only when ``finetune_steps == num_steps``.
 
     Args:
         env: The task env.
@@ -189,17 +186,13 @@ def dppo_method(
         spec: The value network's modalities.
         run: Chunk length, evaluation episodes and seed, device.
     """
-    from policies.dppo import DPPOLearner, collect_dppo_rollout, load_learner, save_learner
+    from policies.dppo import ChunkAsNoise, DPPOLearner, collect_dppo_rollout, load_learner, save_learner
 
     learner = DPPOLearner(dppo.chain, spec, device=run.device)
-    chunked = ChunkedEnv(env, _ChunkIsAction(), run.query_frequency)
-    base = lambda: evaluate_base(
-        env,
-        decoder,
-        noise_space,
-        run.eval_episodes,
-        run.eval_seed,  # noqa: E731
-        run.query_frequency,
+    chunked = ChunkedEnv(env, ChunkAsNoise(), run.query_frequency)
+    sampler = dppo.mean_decoder()
+    base = lambda: evaluate_base(  # noqa: E731
+        env, sampler, noise_space, run.eval_episodes, run.eval_seed, run.query_frequency
     )
     return OnPolicyMethod(
         learner,
@@ -266,8 +259,28 @@ def save_outputs(learner: Any, noise_space, out: Path, config: dict, state: RunS
         dppo: ``dppo_decoder``'s result (dppo only).
     """
     if dppo is not None:
-        return dppo.save_pretrained(out / DPPO_OUTPUT)
+        directory = dppo.save_pretrained(out / DPPO_OUTPUT)
+        keep_size_file(config["request"]["policy"], directory)
+        return directory
     return save_head(learner, noise_space, out / "steering_head", config, state)
+
+
+def keep_size_file(source: Any, directory: Path) -> None:
+    """Copies a shrunk test π0's size file (``policies.tiny.SIZE_FILE``) into its fine-tuned copy.
+
+    The sizes of ``make-test-policy``'s π0 are no LeRobot config fields; without
+    the file, ``tacex-dsrl eval --policy RUN/policy`` would build a full-size π0
+    and refuse the saved tensors. Other policies have no such file: nothing happens.
+
+    Args:
+        source: The run's ``--policy`` (a local directory or a Hub repo id).
+        directory: The fine-tuned policy directory.
+    """
+    from policies.tiny import SIZE_FILE
+
+    marker = Path(str(source)) / SIZE_FILE
+    if marker.is_file():
+        shutil.copy2(marker, Path(directory) / SIZE_FILE)
 
 
 def steering_head(learner: PPOLearner, noise_space, info) -> Any:

@@ -87,7 +87,9 @@ class DPPOConfig:
     Args:
         sigma: Std of every denoising transition (0.1).
         num_steps: Denoising steps K (10).
-        finetune_steps: The last steps that use the trained parameters (5).
+        finetune_steps: The last steps that use the trained parameters (5). Only their draws carry a policy
+            gradient: where the outcome is decided earlier in the chain (``policies.toy``'s passage choice:
+            0.5% of its variance depends on the last 5 of 10 steps' draws, 13% with all 10) DPPO cannot learn.
         gamma_denoise: Discount of the advantage over denoising steps (0.9).
         scope: Which parameters train: ``action_out_proj`` (default), ``action_projections``
             (π0: action/state/time projections), ``action_expert`` (π0: those plus the Gemma action
@@ -688,6 +690,10 @@ class DPPODecoder:
         """Env actions (B, chunk, action_dim) of the stochastic chain with the given draws."""
         return self.sample(observation, noise)[2]
 
+    def mean_decoder(self) -> MeanChainDecoder:
+        """The policy DPPO trains, without its per-step noise, behind ``decode(observation, x_0)``."""
+        return MeanChainDecoder(self)
+
     def save_pretrained(self, directory: str | Path) -> Path:
         """Writes the fine-tuned policy as a LeRobot policy directory (config, safetensors, processors).
 
@@ -709,6 +715,37 @@ class DPPODecoder:
             if processor is not None:
                 processor.save_pretrained(directory)
         return directory
+
+
+class MeanChainDecoder:
+    """DPPO's evaluation sampler: the training chain with every per-step draw 0, from a given x_0.
+
+    The early steps run the frozen snapshot and the last ``finetune_steps`` the
+    trained parameters, exactly as in training (DPPO evaluates its fine-tuned
+    copy this way: base network for the early steps, fine-tuned one for the
+    late ones, no noise). Before any update it is the policy's own LeRobot
+    sampler. ``DPPODecoder.save_pretrained``'s LeRobot policy has one set of
+    weights and runs the trained ones at every step, so it equals this sampler
+    only when ``finetune_steps == num_steps``.
+
+    Args:
+        dppo: The DPPO decoder.
+    """
+
+    def __init__(self, dppo: DPPODecoder) -> None:
+        self.dppo = dppo
+
+    @property
+    def noise_shape(self) -> tuple[int, ...]:
+        """The shape of x_0, the policy's own noise shape."""
+        return self.dppo.noise_shape[1:]
+
+    @torch.no_grad()
+    def decode(self, observation: Mapping[str, Any], noise: torch.Tensor) -> torch.Tensor:
+        """Env actions (B, chunk, action_dim) of the noise-free chain from x_0 = ``noise`` (B, *noise_shape)."""
+        draws = torch.zeros(noise.shape[0], *self.dppo.noise_shape, dtype=torch.float32)
+        draws[:, 0] = noise
+        return self.dppo.sample(observation, draws)[2]
 
 
 def save_learner(learner: DPPOLearner, path: str | Path) -> None:
@@ -779,7 +816,7 @@ def load_learner(learner: DPPOLearner, path: str | Path) -> None:
     learner.num_updates = int(theirs.get("num_updates", 0))
 
 
-class _ChunkAsNoise:
+class ChunkAsNoise:
     """A ``ChunkedEnv`` decoder whose "noise" is the action chunk DPPO already sampled (the chain is stored)."""
 
     @staticmethod
@@ -800,7 +837,7 @@ def collect_dppo_rollout(
     """Collects a DPPO rollout through the shared on-policy loop body (``ppo_train.collect_queries``).
 
     Args:
-        env: A ``ChunkedEnv`` over ``_ChunkAsNoise`` (its step action is the env action chunk).
+        env: A ``ChunkedEnv`` over ``ChunkAsNoise`` (its step action is the env action chunk).
         dppo: Samples the chain and its actions.
         learner: The value network.
         spec: The learner's modalities.
@@ -854,7 +891,7 @@ def train_dppo(
 
     torch.manual_seed(run.seed)
     learner = DPPOLearner(dppo.chain, spec, device=run.device)
-    chunked = ChunkedEnv(env, _ChunkAsNoise(), run.query_frequency)
+    chunked = ChunkedEnv(env, ChunkAsNoise(), run.query_frequency)
     draws, order = torch.Generator().manual_seed(run.seed), torch.Generator().manual_seed(run.seed + 1)
     cursor, history = reset(chunked, run.seed, 0), []
     while cursor.env_step < run.total_env_steps:

@@ -330,3 +330,94 @@ def test_dppo_learner_state_round_trips_and_refuses_another_config(tmp_path):
     wrong = DPPOLearner(_diffusion(dataclasses.replace(cfg, clip=0.2)).chain, SPEC)
     with pytest.raises(UserError, match="different config"):
         load_learner(wrong, tmp_path / "dppo.safetensors")
+
+
+@pytest.mark.parametrize("finetune_steps", [2, 3])
+def test_evaluation_runs_the_trained_chain_without_step_noise_and_the_saved_policy_matches_it_only_when_all_steps_train(
+    finetune_steps,
+):
+    cfg = dataclasses.replace(DIFFUSION_CFG, finetune_steps=finetune_steps, epochs=1, minibatches=1, actor_lr=1e-2)
+    d = _diffusion(cfg)
+    sampler = d.mean_decoder()
+    assert sampler.noise_shape == (24, 7)
+    obs = _observations(2)
+    x0 = torch.randn(2, 24, 7, generator=torch.Generator().manual_seed(4))
+    lerobot = lambda: d.postprocessor(d.policy.predict_action_chunk(d.preprocess(obs), noise=x0)).float()  # noqa: E731
+    torch.testing.assert_close(sampler.decode(obs, x0), lerobot(), rtol=0, atol=1e-6)  # before any update
+    learner = DPPOLearner(d.chain, SPEC, cfg)
+    n = 4
+    batch, chain, _ = d.sample(_observations(n), d.sample_noise(n, torch.Generator().manual_seed(3)))
+    state = torch.as_tensor(_observations(n)["state"]).reshape(n, 1, -1)
+    zeros = torch.zeros(n, 1)
+    rollout = DPPORollout(
+        Observation(state=state),
+        batch,
+        chain.states[:, None],
+        chain.ratio_log_probs[:, None],
+        learner.value(Observation(state=state.reshape(n, -1)))[:, None],
+        torch.tensor([[1.0], [0.0], [0.5], [0.0]]),
+        torch.full((n, 1), 0.99),
+        zeros + 1,
+        zeros,
+        zeros,
+    )
+    learner.update(rollout)
+    # the sampler is the training chain with every per-step draw 0: frozen snapshot early, trained parameters late
+    draws = torch.zeros(2, *d.noise_shape)
+    draws[:, 0] = x0
+    assert torch.equal(sampler.decode(obs, x0), d.sample(obs, draws)[2])
+    changed = not torch.allclose(sampler.decode(obs, x0), lerobot(), rtol=0, atol=1e-6)
+    assert changed == (finetune_steps < cfg.num_steps)  # LeRobot's sampler runs the trained weights at every step
+
+
+# -- learning on the toy steering task (policies.toy) ----------------------------------------------
+class _ToyDPPO:
+    """The toy's frozen Diffusion (DDIM) base policy as a DPPO decoder: state[:2] -> observation.state, state[2:]
+    (the closed side) -> observation.environment_state, as ``toy.StateDiffusionDecoder.decode`` feeds it."""
+
+    def __init__(self, directory, cfg: DPPOConfig) -> None:
+        from policies import toy
+
+        base = toy.load_base_policy(directory)
+        self.base = base
+        self.dppo = DPPODecoder(base.policy, self.preprocess, base.postprocessor, base.preprocessor, cfg)
+
+    def preprocess(self, observation) -> dict[str, torch.Tensor]:
+        state = torch.as_tensor(np.asarray(observation["state"]), dtype=torch.float32)
+        state = state[None] if state.ndim == 1 else state
+        batch = self.base.preprocessor(
+            {"observation.state": state[:, :2], "observation.environment_state": state[:, 2:]}
+        )
+        return {k: v[:, None] for k, v in batch.items() if k.startswith("observation.")}
+
+
+@pytest.fixture(scope="module")
+def toy_base(tmp_path_factory):
+    from policies import toy
+
+    directory = tmp_path_factory.mktemp("dppo-toy") / "base"
+    toy.train_base_policy(directory, toy.BasePolicyConfig(seed=0))
+    return directory
+
+
+def _passage_choices(toy_dppo: _ToyDPPO, x0s: int, draws: int, seed: int = 0) -> torch.Tensor:
+    """Whether the first chunk from the start heads right, (x0s, draws): per x_0, over the chain's step draws."""
+    d = toy_dppo.dppo
+    g = torch.Generator().manual_seed(seed)
+    noise = d.sample_noise(x0s * draws, g)
+    noise[:, 0] = torch.randn(x0s, *noise.shape[2:], generator=g).repeat_interleave(draws, 0)
+    obs = {"state": np.tile(np.array([[0.0, -0.7, 1.0]], np.float32), (x0s * draws, 1))}
+    return (d.sample(obs, noise)[2][:, :, 0].sum(1) > 0).float().view(x0s, draws)
+
+
+@pytest.mark.slow
+def test_on_the_toy_the_fine_tuned_steps_decide_the_passage_only_when_they_include_the_early_ones(toy_base):
+    # Why DPPO with the issue's defaults (the last 5 of 10 steps) cannot learn the toy: its success is which passage
+    # the first chunk takes, and that is decided by x_0 and the early (frozen) steps. The policy gradient only sees
+    # the outcome's dependence on the fine-tuned steps' draws: its share of the choice's variance is measured here.
+    def share(cfg: DPPOConfig) -> float:
+        right = _passage_choices(_ToyDPPO(toy_base, cfg), 200, 16)
+        return (right.var(1, unbiased=False).mean() / right.var(unbiased=False)).item()
+
+    late, every = share(DPPOConfig(finetune_steps=5)), share(DPPOConfig(finetune_steps=10))
+    assert late < 0.03 and every > 0.06, (late, every)  # measured: 0.005 and 0.127
