@@ -10,9 +10,12 @@ named from the config values that vary::
 exploration sweep's roots summarize as ``tacex-dsrl explore`` runs do). Two
 kinds of trials:
 
-* ``train``: ``app.train.train`` (DSRL on a tactile LIBERO task). ``--set`` keys are
-  the paths of the run's config.json: ``request.<TrainRequest field>``,
-  ``learner.<section>.<field>``, ``run.<DSRLConfig field>``.
+* ``train``: ``app.train.train`` (DSRL on a tactile LIBERO task), any variant of
+  ``policies.dsrl.VARIANTS`` or ``app.ppo.PPO_VARIANTS`` (``dsrl-ppo``, ``dppo``). ``--set``
+  keys are the paths of the run's config.json: ``request.<TrainRequest field>``,
+  ``learner.<field path>`` (the variant's learner settings, ``learner_defaults``: e.g.
+  ``learner.train.utd`` for SAC, ``learner.queries_per_rollout`` for dsrl-ppo,
+  ``learner.dppo.scope`` for dppo), ``run.<DSRLConfig field>``.
 * ``explore``: ``app.explore.run_one`` (reward-free exploration, then offline
   SAC) on a scene. ``--set`` keys are ``ExperimentConfig`` fields of the preset
   (``steps``, ``learner.train.utd``, ...).
@@ -58,7 +61,8 @@ class SweepRequest:
     Args:
         kind: ``"train"`` (DSRL on LIBERO tasks) or ``"explore"`` (exploration scenes).
         tasks: LIBERO task ids (``"58"``, ``"libero_90/58"``) for ``train``; scene names for ``explore``.
-        variants: ``policies.dsrl.VARIANTS`` names for ``train``; ``"0,1,0"``, ``"random"``, ``"drq"`` for ``explore``.
+        variants: ``policies.dsrl.VARIANTS`` or ``app.ppo.PPO_VARIANTS`` names for ``train``; ``"0,1,0"``,
+            ``"random"``, ``"drq"`` for ``explore``.
         seeds: Run seeds.
         sets: Config fields to set, ``(dotted key, values)``; a key with several values is a grid axis.
         weights: ``train`` only: bonus weights ``"w_v,w_iota,w_z"`` crossed with the variants
@@ -286,7 +290,10 @@ def _absolute_paths(sets: dict) -> dict:
 
 
 def build(trial: Trial, resume: bool = False):
-    """The typed configs of a trial: ``(TrainRequest, LearnerConfig, DSRLConfig)`` or ``ExperimentConfig``.
+    """The typed configs of a trial: ``(TrainRequest, learner settings, DSRLConfig)`` or ``ExperimentConfig``.
+
+    The learner settings are ``learner_defaults(variant)`` with the trial's ``learner.*`` keys set: a
+    ``LearnerConfig`` for the DSRL-SAC family, ``PPOConfig`` / ``DPPOSettings`` for ``dsrl-ppo`` / ``dppo``.
 
     Args:
         trial: The trial.
@@ -306,9 +313,9 @@ def build(trial: Trial, resume: bool = False):
         ).config()
         return replace_path(cfg, trial.sets)
     import tasks
+    from app.ppo import PPO_VARIANTS
     from app.train import TrainRequest
     from policies.dsrl import make_variant
-    from tacex_dsrl.config import LearnerConfig
     from tacex_dsrl.dsrl import DSRLConfig
     from tacex_dsrl.weights import parse_weights
 
@@ -333,14 +340,30 @@ def build(trial: Trial, resume: bool = False):
         parts["request"],
         "request.",
     )
-    make_variant(req.variant, req.weights, explore_steps=req.explore_steps)  # weights it cannot use: refused now
+    if req.variant not in PPO_VARIANTS:  # a PPO variant's weights were refused by TrainRequest already
+        make_variant(req.variant, req.weights, explore_steps=req.explore_steps)  # weights it cannot use: refused now
     with user_input():
         tasks.parse_task_name(req.task)  # an unknown task: refused now, not in a worker
-    learner = replace_path(LearnerConfig(), parts["learner"], "learner.")
+    learner = replace_path(learner_defaults(req.variant), parts["learner"], "learner.")
     run = replace_path(DSRLConfig(device="auto", seed=trial.seed), parts["run"], "run.")
     if "checkpoint_every" not in parts["run"]:  # as `tacex-dsrl train`: a checkpoint at every evaluation
         run = dataclasses.replace(run, checkpoint_every=run.eval_every)
     return req, learner, run
+
+
+def learner_defaults(variant: str) -> Any:
+    """A train trial's default learner settings, the object its ``--set learner.*`` keys change.
+
+    DSRL-SAC variants: ``LearnerConfig``; ``dsrl-ppo``: ``PPOConfig``; ``dppo``: ``app.ppo.DPPOSettings`` (its
+    ``dppo`` section is ``policies.dppo.DPPOConfig``). Each is the ``learner`` section of the run's config.json.
+
+    Args:
+        variant: The trial's variant.
+    """
+    from app.ppo import PPO_VARIANTS, ppo_config
+    from tacex_dsrl.config import LearnerConfig
+
+    return ppo_config(LearnerConfig(), variant) if variant in PPO_VARIANTS else LearnerConfig()
 
 
 def finished(trial: Trial) -> bool:

@@ -38,7 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--variants",
         required=True,
-        help='train: steering methods ("dsrl-tacex,dsrl-sac"); explore: semicolon-separated ("0,1,0;random;drq")',
+        help='train: steering methods ("dsrl-tacex,dsrl-sac,dsrl-ppo,dppo"); explore: semicolon-separated '
+        '("0,1,0;random;drq")',
     )
     parser.add_argument("--seeds", default="0", help="comma-separated run seeds (default: 0)")
     parser.add_argument(

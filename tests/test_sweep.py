@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from app.sweep import SweepRequest, Trial, build, execute, parse_set, plan, sweep
+from app.sweep import SweepRequest, Trial, build, execute, finished, parse_set, plan, sweep
 from tacex_dsrl.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -138,6 +138,58 @@ def test_an_unknown_variant_or_task_is_one_sentence(tmp_path):
         plan(SweepRequest(tasks=("999",), variants=("dsrl-sac",), out=tmp_path))
     with pytest.raises(UserError, match="scene"):
         plan(SweepRequest(kind="explore", tasks=("nowhere",), variants=("random",), preset="short", out=tmp_path))
+
+
+def test_ppo_variants_are_trials_whose_learner_keys_are_their_own_settings(tmp_path):
+    from app.ppo import DPPOSettings
+    from tacex_dsrl.config import LearnerConfig
+    from tacex_dsrl.ppo import PPOConfig
+
+    trials = plan(
+        SweepRequest(
+            tasks=("58",),
+            variants=("dsrl-sac", "dsrl-ppo", "dppo"),
+            seeds=(1,),
+            sets=(("run.total_env_steps", (400,)),),
+            out=tmp_path,
+        )
+    )
+    assert [t.name for t in trials] == [f"libero_90-58/{v}/seed1" for v in ("dsrl-sac", "dsrl-ppo", "dppo")]
+    built = {t.variant: build(t) for t in trials}
+    assert type(built["dsrl-sac"][1]) is LearnerConfig
+    assert built["dsrl-ppo"][1] == PPOConfig() and built["dppo"][1] == DPPOSettings()
+    assert all(b[2].total_env_steps == 400 and b[2].seed == 1 for b in built.values())
+    # learner.* keys are the paths of each variant's config.json "learner" section
+    (ppo,) = plan(
+        SweepRequest(variants=("dsrl-ppo",), sets=(("learner.queries_per_rollout", (64, 128)),), out=tmp_path / "p")
+    )[:1]
+    assert build(ppo)[1].queries_per_rollout == 64 and "learner.queries_per_rollout=64" in ppo.name
+    (dppo,) = plan(
+        SweepRequest(
+            variants=("dppo",),
+            sets=(("learner.dppo.scope", ("action_projections",)), ("learner.dppo.clip", (0.05,))),
+            out=tmp_path / "d",
+        )
+    )
+    settings = build(dppo)[1]
+    assert (settings.dppo.scope, settings.dppo.clip, settings.queries_per_rollout) == ("action_projections", 0.05, 512)
+
+
+@pytest.mark.parametrize(
+    "variant, sets, weights, message",
+    [
+        ("dsrl-ppo", (("learner.train.utd", (2,)),), None, "PPOConfig has no field 'train'"),
+        ("dppo", (("learner.dppo.scope", ("decoder_only",)),), None, "unknown DPPO fine-tune scope 'decoder_only'"),
+        ("dppo", (("learner.queries_per_rollout", (2,)),), None, "minibatches=4 exceeds queries_per_rollout=2"),
+        ("dsrl-ppo", (), "1,1,0", "--variant dsrl-ppo takes no --weights"),
+        ("dppo", (), "0,1,0", "--variant dppo takes no --weights"),
+    ],
+)
+def test_bad_ppo_trials_are_one_sentence_before_anything_runs(tmp_path, variant, sets, weights, message):
+    with pytest.raises(UserError, match=message) as err:
+        sweep(SweepRequest(variants=(variant,), sets=sets, weights=(weights,), out=tmp_path / "s"))
+    assert "\n" not in str(err.value)
+    assert not (tmp_path / "s").exists()
 
 
 def _explore_json(trial: Trial) -> dict:
@@ -306,3 +358,37 @@ def test_a_train_trial_runs_app_train_and_reports_success_and_bonus(tmp_path):
     assert result["final_return"] == summary["final_return"] and result["env_step"] == 40 == summary["env_steps"]
     assert result["success_rate"] == summary["final_success_rate"] and "bonus_gain" in result
     assert json.loads((out / "config.json").read_text())["learner"]["train"]["utd"] == 1
+
+
+@pytest.mark.slow
+@pytest.mark.libero
+@pytest.mark.render
+@pytest.mark.parametrize("variant", ["dsrl-ppo", "dppo"])
+def test_a_ppo_train_trial_runs_app_train_reports_its_summary_and_is_then_skipped(tmp_path, variant):
+    from policies import tiny as pf
+
+    sets = {
+        "request.policy": str(pf.checkpoint("pi0")),
+        "request.max_episode_steps": 40,
+        "run.total_env_steps": 80,
+        "run.eval_every": 40,
+        "run.eval_episodes": 1,
+        "run.device": "cpu",
+        "learner.queries_per_rollout": 4,
+    }
+    (trial,) = plan(
+        SweepRequest(
+            tasks=("58",), variants=(variant,), seeds=(2,), sets=tuple((k, (v,)) for k, v in sets.items()), out=tmp_path
+        )
+    )
+    reports = []
+    with pf.shrunk_pi0():
+        result = execute(trial, reports.append, poll_s=2.0)
+    out = Path(trial.out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert result["done"] and result["env_step"] == 80 == summary["env_steps"]
+    assert result["final_success_rate"] == summary["final_success_rate"] and result["gradient_steps"] == 1
+    config = json.loads((out / "config.json").read_text())
+    assert config["request"]["variant"] == variant and config["learner"]["queries_per_rollout"] == 4
+    assert (out / ("policy" if variant == "dppo" else "steering_head") / "model.safetensors").is_file()
+    assert finished(trial)  # a re-run of the sweep skips it
