@@ -265,3 +265,73 @@ def test_cli_train_refuses_zero_envs_in_one_sentence(capsys):
     assert main(["train", "--task", "58", "--num-envs", "0", "--steps", "10"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--num-envs must be an integer >= 1" in err[0]
+
+
+# -- the real thing: tacex-dsrl train --num-envs 2 on task 58 with the small π0, killed and resumed ---------------
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI = (
+    "import sys; from policies import tiny as pf; from cli.main import main; "
+    "ctx = pf.shrunk_pi0(); ctx.__enter__(); sys.exit(main(sys.argv[1:]))"
+)
+
+
+def _cli_args(out: Path) -> list[str]:
+    from policies import tiny as pf
+
+    # 40-step episodes, two envs: rounds of 80 env steps, a checkpoint at each round's end
+    return [
+        "train",
+        "--task",
+        "58",
+        "--variant",
+        "dsrl-sac",
+        "--policy",
+        str(pf.checkpoint("pi0")),
+        *("--steps", "160", "--eval-every", "80", "--eval-episodes", "2", "--checkpoint-every", "80"),
+        *("--max-episode-steps", "40", "--batch-size", "8", "--utd", "2", "--warmup", "20", "--seed", "3"),
+        *("--num-envs", "2", "--no-progress", "--out", str(out)),
+    ]
+
+
+def _cli(args: list[str]):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-c", CLI, *args], cwd=ROOT, capture_output=True, text=True, timeout=1500)
+
+
+@pytest.mark.slow
+@pytest.mark.libero
+@pytest.mark.render
+def test_cli_train_with_two_envs_on_task_58_killed_and_resumed_equals_its_uninterrupted_twin(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    reference = tmp_path / "reference"
+    done = _cli(_cli_args(reference))
+    assert done.returncode == 0, done.stderr[-2000:]
+    figures = json.loads(done.stdout.strip().splitlines()[0])
+    assert figures["env_steps"] == 160 and figures["gradient_steps"] == 2 * 8  # 8 chunks, the first completes warm-up
+    assert json.loads((reference / "config.json").read_text())["run"]["num_envs"] == 2
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", CLI, *_cli_args(out)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    pointer, deadline = out / "checkpoints" / "latest.json", time.time() + 900
+    while time.time() < deadline and proc.poll() is None and not pointer.is_file():
+        time.sleep(0.1)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)  # a real kill, mid-run; the env workers go with their parent
+    proc.wait()
+    assert not (out / "summary.json").exists()
+    resumed = _cli(["train", "--resume", str(out), *_cli_args(out)[1:-2]])
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    ours, theirs = (json.loads((d / "summary.json").read_text()) for d in (out, reference))
+    assert ours["evals"] == theirs["evals"] and ours["gradient_steps"] == theirs["gradient_steps"]
+    assert (out / "metrics.jsonl").read_text() == (reference / "metrics.jsonl").read_text()
+    a, b = (_tensors(d, 160) for d in (out, reference))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
