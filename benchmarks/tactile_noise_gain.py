@@ -91,6 +91,7 @@ def main() -> None:
     start = time.perf_counter()
     per_seed: list[dict] = json.loads(args.json.read_text()) if args.json and args.json.exists() else []
     done = {(r["noise"], r["arm"], r["seed"]) for r in per_seed}  # a re-run with the same --json resumes
+    loaded = len(per_seed)
     for sigma in levels:
         for seed in seeds:  # seed by seed, each with every arm: a stopped run keeps paired rows
             for k in arms:
@@ -103,7 +104,7 @@ def main() -> None:
     print(
         f"explore/single, {args.episodes} episodes per seed (1 scripted grasp per {GRASP_EVERY}), seeds {args.seeds}, "
         f"{args.updates} updates, aggregation {args.aggregation}, Gaussian tactile noise; mean (s.e.) over seeds "
-        f"({time.perf_counter() - start:.0f} s)"
+        f"({len(per_seed) - loaded} rows measured in {time.perf_counter() - start:.0f} s, {loaded} read from --json)"
     )
     keys = ["sigma contact", "sigma free", "sigma ratio", "AUC", "d'"]
     print(f"{'noise (N)':>10s} {'arm':>11s} " + " ".join(f"{k:>15s}" for k in keys))
@@ -112,19 +113,21 @@ def main() -> None:
         for k in arms:
             rs = [r for r in per_seed if r["noise"] == sigma and r["arm"] == arm_name(0 if not sigma else k)]
             rs = [r for r in rs if r["seed"] in seeds]
-            m = {
-                key: (float(np.mean([r[key] for r in rs])), float(np.std([r[key] for r in rs]) / np.sqrt(len(rs))))
-                for key in keys
-            }
+            if not rs:
+                continue
+            # s.e.: sample std / sqrt(n), 0 for one seed
+            se = {key: np.std([r[key] for r in rs], ddof=1) / np.sqrt(len(rs)) if len(rs) > 1 else 0.0 for key in keys}
+            m = {key: (float(np.mean([r[key] for r in rs])), float(se[key])) for key in keys}
             table[sigma, k] = m
             print(
                 f"{sigma:10.3g} {arm_name(k):>11s} " + " ".join(f"{m[key][0]:8.3f} ({m[key][1]:.3f})" for key in keys)
             )
-    clean = table[levels[0], arms[0]]["sigma ratio"][0]
+    base = min(levels)  # the ratios are against the quietest level's raw arm
+    clean = table.get((base, arms[0]), {"sigma ratio": (float("nan"), 0.0)})["sigma ratio"][0]
     for (sigma, k), m in table.items():
         print(
             f"noise {sigma:g} N {arm_name(k)}: sigma ratio {m['sigma ratio'][0]:.2f} "
-            f"({m['sigma ratio'][0] / clean:.2f}x of noise {levels[0]:g} {arm_name(arms[0])}), AUC {m['AUC'][0]:.3f}"
+            f"({m['sigma ratio'][0] / clean:.2f}x of noise {base:g} {arm_name(arms[0])}), AUC {m['AUC'][0]:.3f}"
         )
 
 
