@@ -498,14 +498,24 @@ SUMMARY_KEYS = (
     "relabelled_reward_sum",
     "online_return",
 )
+SAFETY_KEYS = (  # per run in explore.json's ``safety`` (tasks.safety.ForceCap.stats); per row as mean ± s.e.
+    "peak_force_mean",
+    "peak_force_max",
+    "violations",
+    "interventions",
+    "intervention_rate",
+    "violation_rate",
+)
 
 
 def summarize(root: Path, cfg: ExperimentConfig) -> dict:
     """Mean and standard error over seeds of every metric, per scene and variant; writes summary.json, table.md.
 
     Also the paired per-seed differences of (0,1,0)'s pad-contact frequency
-    against random and against each variant without tactile weight, and per
-    modality the mean ``sigma_contact`` / ``sigma_free`` of the learners.
+    against random and against each variant without tactile weight, per
+    modality the mean ``sigma_contact`` / ``sigma_free`` of the learners, and,
+    for runs whose explore.json has ``safety``, the force figures as the row's
+    ``safety`` (`safety_row`: ``summary["scenes"][scene]["variants"][variant]["safety"]["peak_force_mean"]``).
 
     Args:
         root: The experiment root.
@@ -533,6 +543,9 @@ def summarize(root: Path, cfg: ExperimentConfig) -> dict:
             row["seeds"] = sorted(runs)
             row["n_seeds"] = len(runs)
             row["modalities"] = _modality_means([r.get("diagnostics", {}) for r in vals])
+            safety = safety_row([r["safety"] for r in vals if isinstance(r.get("safety"), dict)])
+            if safety:
+                row["safety"] = safety
             rows[variant] = row
         summary["scenes"][scene] = {"variants": rows, "paired": _paired(per_seed)}
     root = Path(root)
@@ -544,6 +557,33 @@ def summarize(root: Path, cfg: ExperimentConfig) -> dict:
         (root / f"{scene}_summary.json").write_text(json.dumps(one, indent=1))
         (root / f"{scene}_table.md").write_text(format_table(one))
     return summary
+
+
+def safety_row(runs: list[dict]) -> dict:
+    """Mean ± s.e. over seeds of each run's force figures (``tasks.safety.ForceCap.stats``); {} for no runs.
+
+    Args:
+        runs: One ``safety`` dict per seed (from explore.json).
+
+    Returns:
+        ``{key: (mean, s.e.) for key in SAFETY_KEYS}`` (``violation_rate``: violations per step
+        of each run), with ``peak_force_largest`` (the largest episode peak of all seeds),
+        ``n_seeds``, ``max_force`` (the level violations count at) and ``enforced`` (a cap, or a
+        measure-only run); the last two are lists when the seeds differ.
+    """
+    if not runs:
+        return {}
+    per_run = [{**r, "violation_rate": r["violations"] / r["steps"] if r.get("steps") else 0.0} for r in runs]
+    row: dict[str, Any] = {
+        key: metrics.mean_stderr([r[key] for r in per_run]) for key in SAFETY_KEYS if all(key in r for r in per_run)
+    }
+    if all("peak_force_max" in r for r in runs):
+        row["peak_force_largest"] = max(float(r["peak_force_max"]) for r in runs)
+    for key in ("max_force", "enforced"):
+        values = sorted({r.get(key) for r in runs}, key=str)
+        row[key] = values[0] if len(values) == 1 else values
+    row["n_seeds"] = len(runs)
+    return row
 
 
 def _modality_means(diagnostics: list[dict]) -> dict:
@@ -594,8 +634,9 @@ def format_table(summary: dict) -> str:
             "",
             "| variant (w_v,w_i,w_z) | seeds | pad contact (last 20%) | pad contact (all) "
             "| hand contact (last 20%) | strict grasp (last 20%) | 2^H grasps | 2^H pad contacts "
-            "| offline return | relabelled reward sum | DrQ online return | tactile gain contact / free |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "| offline return | relabelled reward sum | DrQ online return | tactile gain contact / free "
+            "| episode peak force (N) | violations / interventions per 1k steps |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for variant, row in rows.items():
             cell = lambda k, row=row: "–" if k not in row else f"{row[k][0]:.3f} ± {row[k][1]:.3f}"
@@ -605,11 +646,13 @@ def format_table(summary: dict) -> str:
                 if "gain_contact" in tac and "gain_free" in tac
                 else "–"
             )
+            force, rates = _safety_cells(row.get("safety"))
             lines.append(
                 f"| {variant} | {row['n_seeds']} | {cell('pad_contact_frequency')} "
                 f"| {cell('pad_contact_frequency_all')} | {cell('hand_contact_frequency')} "
                 f"| {cell('grasp_frequency')} | {cell('effective_objects')} | {cell('effective_objects_contact')} "
-                f"| {cell('final_return')} | {cell('relabelled_reward_sum')} | {cell('online_return')} | {gains} |"
+                f"| {cell('final_return')} | {cell('relabelled_reward_sum')} | {cell('online_return')} | {gains} "
+                f"| {force} | {rates} |"
             )
         if block["paired"]:
             lines += [
@@ -626,3 +669,19 @@ def format_table(summary: dict) -> str:
                 )
         lines.append("")
     return "\n".join(lines)
+
+
+def _safety_cells(safety: dict | None) -> tuple[str, str]:
+    """The table's two force cells of a row's ``safety`` (`safety_row`): the mean episode peak (N, ± s.e.; the
+    largest peak of all seeds), and violations / interventions per 1000 steps at the level they count at."""
+    if not safety or "peak_force_mean" not in safety:
+        return "–", "–"
+    mean, se = safety["peak_force_mean"]
+    largest = safety.get("peak_force_largest")
+    peak = f"{mean:.2f} ± {se:.2f}" + (f" (max {largest:.1f})" if largest is not None else "")
+    if "violation_rate" not in safety or "intervention_rate" not in safety:
+        return peak, "–"
+    level = safety.get("max_force")
+    at = f" at {level:g} N" if isinstance(level, (int, float)) else ""
+    v, i = safety["violation_rate"], safety["intervention_rate"]
+    return peak, f"{1000 * v[0]:.1f} ± {1000 * v[1]:.1f} / {1000 * i[0]:.1f} ± {1000 * i[1]:.1f}{at}"

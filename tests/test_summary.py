@@ -1,4 +1,4 @@
-"""Exact tests of the paper's run summary figures."""
+"""Exact tests of the paper's run summary figures, and of the exploration summary's force figures."""
 
 import pytest
 
@@ -28,3 +28,81 @@ def test_unsorted_points_and_errors():
     assert normalized_auc([100, 0], [1.0, 0.0], 100) == pytest.approx(0.5)
     with pytest.raises(ValueError):
         final_return([], [], 100)
+
+
+# ---- the exploration experiment's summary of the force figures (tacex_dsrl.explore_experiment.summarize) ----
+
+
+def write_run(root, variant: str, seed: int, safety: dict | None) -> None:
+    """One finished exploration run's explore.json, as `explore_one` writes it (only the keys summarize reads)."""
+    import json
+
+    from tacex_dsrl import explore_experiment as ex
+
+    out = ex.run_dir(root, "single", variant, seed)
+    out.mkdir(parents=True)
+    run = {
+        "pad_contact_frequency": 0.1 * (seed + 1),
+        "grasp_counts": [seed],
+        "pad_contact_counts": [2 * seed],
+        "pad_contact_curve": [0.0, 0.1],
+        "diagnostics": {},
+    }
+    if safety is not None:
+        run["safety"] = safety
+    (out / "explore.json").write_text(json.dumps(run))
+
+
+def stats(peaks: list[float], steps: int, violations: int, interventions: int, cap: float, enforced: bool) -> dict:
+    """A ``ForceCap.stats()`` dict."""
+    return {
+        "max_force": cap,
+        "max_taxel_force": cap,
+        "enforced": enforced,
+        "episodes": len(peaks),
+        "steps": steps,
+        "interventions": interventions,
+        "violations": violations,
+        "intervention_rate": interventions / steps,
+        "peak_force": peaks,
+        "peak_force_max": max(peaks),
+        "peak_force_mean": sum(peaks) / len(peaks),
+    }
+
+
+def test_the_exploration_summary_gives_each_row_its_force_figures_over_seeds(tmp_path):
+    import json
+    import math
+
+    from tacex_dsrl import explore_experiment as ex
+
+    seeds = {0: stats([2.0, 14.0], 60, 6, 5, 10.0, True), 1: stats([4.0, 30.0, 8.0], 90, 3, 3, 10.0, True)}
+    for seed, s in seeds.items():
+        write_run(tmp_path, "0,1,0", seed, s)
+    write_run(tmp_path, "random", 0, stats([1.0], 30, 0, 0, 10.0, False))
+    write_run(tmp_path, "random", 1, None)  # written before uncapped runs measured: left out of the safety figures
+    write_run(tmp_path, "drq", 0, None)
+    cfg = ex.ExperimentConfig(scenes=("single",), variants=("0,1,0", "random", "drq"), seeds=(0, 1))
+    ex.summarize(tmp_path, cfg)
+    rows = json.loads((tmp_path / "single_summary.json").read_text())["scenes"]["single"]["variants"]
+    capped = rows["0,1,0"]["safety"]
+    # mean ± s.e. (sample std / sqrt 2) over the two seeds, by hand
+    assert capped["peak_force_mean"] == pytest.approx([11.0, math.sqrt((3.0**2 + 3.0**2) / 1) / math.sqrt(2)])
+    assert capped["peak_force_max"] == pytest.approx([22.0, 8.0])
+    assert capped["violations"] == pytest.approx([4.5, 1.5]) and capped["interventions"] == pytest.approx([4.0, 1.0])
+    assert capped["intervention_rate"] == pytest.approx([(5 / 60 + 3 / 90) / 2, (5 / 60 - 3 / 90) / 2])
+    assert capped["violation_rate"] == pytest.approx([(6 / 60 + 3 / 90) / 2, (6 / 60 - 3 / 90) / 2])
+    assert capped["peak_force_largest"] == 30.0 and capped["n_seeds"] == 2
+    assert capped["max_force"] == 10.0 and capped["enforced"] is True
+    measured = rows["random"]["safety"]
+    assert measured["n_seeds"] == 1 and rows["random"]["n_seeds"] == 2 and measured["enforced"] is False
+    assert measured["peak_force_mean"] == [1.0, 0.0] and measured["violations"] == [0.0, 0.0]
+    assert "safety" not in rows["drq"]
+    table = (tmp_path / "single_table.md").read_text().splitlines()
+    header = next(line for line in table if line.startswith("| variant"))
+    body = table[table.index(header) + 2 : table.index("", table.index(header))]  # the main table, not the paired one
+    line = {row.split(" | ")[0][2:]: row for row in body}
+    assert sorted(line) == ["0,1,0", "drq", "random"]
+    assert "episode peak force (N)" in header and "violations / interventions per 1k steps" in header
+    assert line["0,1,0"].endswith("| 11.00 ± 3.00 (max 30.0) | 66.7 ± 33.3 / 58.3 ± 25.0 at 10 N |")
+    assert line["drq"].endswith("| – | – |") and header.count("|") == line["drq"].count("|")
