@@ -4,8 +4,10 @@ Loads the policy with ``policies.runner.load_policy`` (a steerable
 ``VLADecoder`` for π0, π0.5, SmolVLA and DDIM Diffusion, a ``PolicyRunner``
 for every other type) and a steering head if one is named, builds the task
 from ``tasks`` (behind the ``--tactile-noise`` corruption and the
-``--max-contact-force`` cap when asked), runs ``policies.evaluation.evaluate``
-and writes the JSON summary (and an MP4 of one episode). `EvalRequest` says
+``--max-contact-force`` cap when asked; without a cap a measure-only
+``tasks.safety.ForceCap``, so every summary has ``safety``), runs
+``policies.evaluation.evaluate`` and writes the JSON summary (and an MP4 of one
+episode). `EvalRequest` says
 what; `run` checks it all before the first episode and refuses to replace
 saved files unless asked. ``task="all"`` (`run_all`) evaluates the paper's
 eight tasks with the policy loaded once and writes one table (`success_table`):
@@ -119,7 +121,7 @@ def check_robustness(tactile_noise: str | None, max_contact_force: float | None)
     return (cfg.to_spec() if cfg.active else None), check_max_force(max_contact_force)
 
 
-def robust_env(env, tactile_noise: str | None, max_contact_force: float | None, seed: int):
+def robust_env(env, tactile_noise: str | None, max_contact_force: float | None, seed: int, measure: bool = False):
     """``env`` behind the tactile corruption and, outside it, the force cap (which reads the sensor the policy sees).
 
     Args:
@@ -127,9 +129,12 @@ def robust_env(env, tactile_noise: str | None, max_contact_force: float | None, 
         tactile_noise: ``--tactile-noise`` spec or None.
         max_contact_force: ``--max-contact-force`` or None.
         seed: Seed of the noise stream when the first reset gets none.
+        measure: Without a cap, put a measure-only ``ForceCap`` (``tasks.safety.REFERENCE_FORCE``,
+            ``enforce=False``: actions unchanged) in the cap's place, so the run records its
+            safety figures all the same.
 
     Returns:
-        (the wrapped env, the ``tasks.safety.ForceCap`` or None).
+        (the wrapped env, the ``tasks.safety.ForceCap``, or None without a cap and ``measure``).
 
     Raises:
         UserError: A bad spec or cap, or a cap the env refuses (e.g. at or below one LIBERO gripper step).
@@ -137,7 +142,7 @@ def robust_env(env, tactile_noise: str | None, max_contact_force: float | None, 
     from tasks.safety import ForceCap, wrap_force_cap
     from tasks.tactile_noise import wrap_tactile_noise
 
-    env = wrap_force_cap(wrap_tactile_noise(env, tactile_noise, seed=seed), max_contact_force)
+    env = wrap_force_cap(wrap_tactile_noise(env, tactile_noise, seed=seed), max_contact_force, measure=measure)
     return env, (env if isinstance(env, ForceCap) else None)
 
 
@@ -149,6 +154,7 @@ def chunk_env(
     tactile_noise: str | None,
     max_contact_force: float | None,
     seed: int,
+    measure: bool = False,
 ):
     """Env ``index`` of an ``EnvPool`` for ``--num-envs``: the task env that one-env runs build, as a ``ChunkRunner``.
 
@@ -163,6 +169,7 @@ def chunk_env(
         tactile_noise: Canonical ``--tactile-noise`` spec or None.
         max_contact_force: ``--max-contact-force`` or None.
         seed: Seed of the env and the noise stream when a reset gets none.
+        measure: Without a cap, a measure-only ``ForceCap`` all the same (`robust_env`).
     """
     import tasks
     from tacex_dsrl.rollout import ChunkRunner
@@ -170,7 +177,7 @@ def chunk_env(
     kwargs = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
     env = tasks.make_env(task, tactile=True, image_size=image_size, seed=seed, **kwargs)
     try:
-        env, _ = robust_env(env, tactile_noise, max_contact_force, seed)
+        env, _ = robust_env(env, tactile_noise, max_contact_force, seed, measure)
     except Exception:
         env.close()
         raise
@@ -191,7 +198,10 @@ def open_pool(n: int, **env_args):
 
 
 def pool_safety(pool) -> dict:
-    """The ``ForceCap.stats`` of every worker's env as one (episodes and their peaks in worker order)."""
+    """The ``ForceCap.stats`` of every worker's env as one (episodes and their peaks in worker order).
+
+    Every worker's env must be behind a ``ForceCap`` (a cap, or ``measure=True`` in `chunk_env`).
+    """
     parts = pool.call("stats")
     peaks = [p for part in parts for p in part["peak_force"]]
     steps = sum(part["steps"] for part in parts)
@@ -401,7 +411,8 @@ def evaluate_loaded(
 
     Returns:
         The summary and what the JSON records beside it: ``camera_map``, ``tactile_noise``,
-        ``max_contact_force`` and, with a cap, ``safety`` (``ForceCap.stats``).
+        ``max_contact_force`` and ``safety`` (``ForceCap.stats``; without a cap, measured at
+        ``tasks.safety.REFERENCE_FORCE`` with ``"enforced": false``).
 
     Raises:
         UserError: A steering head with a policy that cannot be steered, or any other refusal of
@@ -419,7 +430,7 @@ def evaluate_loaded(
         kwargs = {} if req.max_episode_steps is None else {"max_episode_steps": req.max_episode_steps}
         env = tasks.make_env(name, tactile=True, image_size=size, seed=req.cfg.seed, **kwargs)
         try:
-            env, force_cap = robust_env(env, noise, cap, req.cfg.seed)
+            env, force_cap = robust_env(env, noise, cap, req.cfg.seed, measure=True)
         except Exception:
             env.close()
             raise
@@ -433,9 +444,13 @@ def evaluate_loaded(
         env.close()
     if video is not None and frames is not None:
         write_mp4(frames, video)
-    extra = {"camera_map": req.camera_map, "tactile_noise": noise, "max_contact_force": cap}
-    if force_cap is not None:
-        extra["safety"] = force_cap.stats()
+    assert force_cap is not None  # measure=True: a ForceCap with or without a cap
+    extra = {
+        "camera_map": req.camera_map,
+        "tactile_noise": noise,
+        "max_contact_force": cap,
+        "safety": force_cap.stats(),
+    }
     return summary, extra
 
 
@@ -455,12 +470,12 @@ def _evaluate_pooled(
             tactile_noise=noise,
             max_contact_force=cap,
             seed=req.cfg.seed,
+            measure=True,
         )
     try:
         summary = evaluate(policy, pool, req.cfg, head, None, task=name)
         extra: dict[str, Any] = {"camera_map": req.camera_map, "tactile_noise": noise, "max_contact_force": cap}
-        if cap is not None:
-            extra["safety"] = pool_safety(pool)
+        extra["safety"] = pool_safety(pool)
     finally:
         pool.close()
     return summary, extra

@@ -13,9 +13,14 @@ for runs already on disk: refuse, resume (skip what is done) or overwrite.
 (which reads the sensor the explorer sees). Each run directory records them in
 ``sensor.json`` before it starts (a resume with another spec or cap is
 refused), and its ``explore.json`` gets ``tactile_noise``,
-``max_contact_force`` and, with a cap, ``safety`` (``ForceCap.stats``: per-episode
-peak force, violations, interventions; for DrQ its online-return evaluation
-episodes are included, they run on the same env). The exploration checkpoint
+``max_contact_force`` and ``safety`` (``ForceCap.stats``: per-episode peak
+force, violations, interventions; for DrQ its online-return evaluation episodes
+are included, they run on the same env). Without a cap the exploration env is
+behind a measure-only ``ForceCap`` (``tasks.safety.REFERENCE_FORCE``,
+``enforce=False``: the actions pass unchanged), so an uncapped run records the
+same figures (``"enforced": false``, violations counted at 10 N). The figures
+cover the steps since the run last started: a run resumed from its checkpoint
+records those after the resume (``safety.steps`` says how many). The exploration checkpoint
 saves and restores the noise wrapper's sensor state, so a noisy run resumes bit
 for bit. The offline phase evaluates on an env with the same noise and cap.
 """
@@ -128,7 +133,14 @@ class Selection:
             return dataclasses.replace(cfg, **changes)
 
 
-def scene_env(cfg: ex.ExperimentConfig, scene: str, seed: int, images: bool, sensor: dict | None = None):
+def scene_env(
+    cfg: ex.ExperimentConfig,
+    scene: str,
+    seed: int,
+    images: bool,
+    sensor: dict | None = None,
+    measure: bool = False,
+):
     """The exploration env of ``scene`` with the experiment's episode length and start range.
 
     Args:
@@ -137,9 +149,11 @@ def scene_env(cfg: ex.ExperimentConfig, scene: str, seed: int, images: bool, sen
         seed: Seed of the first reset (and of the tactile noise stream).
         images: Render the camera (only variants that read it).
         sensor: `Selection.sensor` (None: a clean sensor, no cap).
+        measure: Without a cap, a measure-only ``ForceCap`` in its place (``app.evaluate.robust_env``).
 
     Returns:
-        (the env, behind the noise and the cap if asked; the ``tasks.safety.ForceCap`` or None).
+        (the env, behind the noise and the cap if asked; the ``tasks.safety.ForceCap``, or None
+        without a cap and ``measure``).
     """
     import tasks
     from app.evaluate import robust_env
@@ -153,7 +167,9 @@ def scene_env(cfg: ex.ExperimentConfig, scene: str, seed: int, images: bool, sen
     )
     sensor = sensor or {}
     try:
-        wrapped, force_cap = robust_env(env, sensor.get("tactile_noise"), sensor.get("max_contact_force"), seed)
+        wrapped, force_cap = robust_env(
+            env, sensor.get("tactile_noise"), sensor.get("max_contact_force"), seed, measure=measure
+        )
     except Exception:
         env.close()
         raise
@@ -163,12 +179,14 @@ def scene_env(cfg: ex.ExperimentConfig, scene: str, seed: int, images: bool, sen
 def pool_env(cfg: ex.ExperimentConfig, scene: str, seed: int, images: bool, sensor: dict | None, i: int):
     """Env ``i`` of an N-env run of ``seed``, built inside its worker: `scene_env` with ``worker_seed(seed, i)``.
 
+    Always behind a ``ForceCap`` (the cap, or a measure-only one), whose ``stats`` `explore_one` gathers.
+
     Module-level so that ``functools.partial(pool_env, cfg, scene, seed, images, sensor)`` pickles into the
     ``tacex_dsrl.vector.EnvPool`` workers.
     """
     from tacex_dsrl.vector import worker_seed
 
-    return scene_env(cfg, scene, worker_seed(seed, i), images, sensor)[0]
+    return scene_env(cfg, scene, worker_seed(seed, i), images, sensor, measure=True)[0]
 
 
 def scene_pool(cfg: ex.ExperimentConfig, scene: str, seed: int, images: bool, sensor: dict | None = None):
@@ -212,20 +230,21 @@ def explore_one(
         sensor: `Selection.sensor` (None: a clean sensor, no cap); recorded in ``out/sensor.json``.
 
     Returns:
-        The metrics written to explore.json (with the sensor settings and, with a cap, ``safety``).
+        The metrics written to explore.json (with the sensor settings and ``safety``: the cap's
+        ``ForceCap.stats``, or a measure-only one's without a cap; N envs merged by `merge_safety`).
     """
     sensor = sensor or {"tactile_noise": None, "max_contact_force": None}
     explorer = ex.as_variant(variant)
     if cfg.num_envs > 1:
         env, force_cap = scene_pool(cfg, scene, seed, explorer.images, sensor), None
     else:
-        env, force_cap = scene_env(cfg, scene, seed, explorer.images, sensor)
+        env, force_cap = scene_env(cfg, scene, seed, explorer.images, sensor, measure=True)
     out = Path(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
         (out / SENSOR_FILE).write_text(json.dumps(sensor, indent=1))
         result = ex.explore_run(env, scene, explorer, seed, cfg, out)
-        if cfg.num_envs > 1 and sensor.get("max_contact_force") is not None:
+        if cfg.num_envs > 1:
             result["safety"] = merge_safety(env.call("stats"))
     finally:
         env.close()

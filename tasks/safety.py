@@ -62,7 +62,12 @@ Logging. Each step's ``info`` gets ``safety/force`` (summed normal force now),
 running ``safety/peak_force``, ``safety/violations`` (steps whose reading
 exceeded a cap) and ``safety/interventions``. `ForceCap.stats` summarises the
 finished episodes for metrics and summary JSON. With ``enforce=False`` the
-wrapper only measures (the uncapped baseline of the same figures).
+wrapper only measures (the uncapped baseline of the same figures): it executes
+the policy's actions unchanged and counts as violations the steps over its
+level. Runs without a cap measure at ``REFERENCE_FORCE`` (10 N, the cap of
+``experiments/results/safety``): every exploration run and every evaluation
+(``wrap_force_cap(env, None, measure=True)``), so an uncapped run's ``safety``
+figures compare with a capped run's.
 """
 
 from __future__ import annotations
@@ -79,6 +84,7 @@ from tacex_dsrl.errors import UserError
 OPEN_STEP = 0.25  # grip command range opened per intervention (robosuite Panda: 25 substeps x 0.01)
 OPEN_WIDTH = 0.04  # tasks.explore.env: finger opening at grip -1 (width = OPEN_WIDTH * (1 - grip) / 2)
 KINDS = ("libero", "explore")
+REFERENCE_FORCE = 10.0  # N: the level uncapped runs count violations at (experiments/results/safety's cap)
 
 
 @overload
@@ -304,8 +310,12 @@ class ForceCap(gym.Wrapper):
 
     def step(self, action):
         """Executes the safe action; returns (obs, reward, terminated, truncated, info) with ``safety/*`` keys."""
-        executed, over = self.safe_action(action, self._obs)
-        obs, reward, terminated, truncated, info = self.env.step(executed.astype(np.asarray(action).dtype))
+        if self.enforce:
+            executed, over = self.safe_action(action, self._obs)
+            action = executed.astype(np.asarray(action).dtype)
+        else:
+            over = False  # measure-only: the policy's action object itself goes to the env
+        obs, reward, terminated, truncated, info = self.env.step(action)
         self._obs = obs
         self.episode.steps += 1
         self.episode.interventions += int(over)
@@ -352,12 +362,17 @@ class ForceCap(gym.Wrapper):
         }
 
 
-def wrap_force_cap(env: gym.Env, max_force: float | None) -> gym.Env:
-    """``env`` behind a `ForceCap` of ``max_force`` newtons, or ``env`` itself for None (the CLI's flag unset).
+def wrap_force_cap(env: gym.Env, max_force: float | None, measure: bool = False) -> gym.Env:
+    """``env`` behind a `ForceCap` of ``max_force`` newtons; for None (the CLI's flag unset) ``env`` itself.
 
     Args:
         env: A tactile env.
         max_force: ``--max-contact-force`` or None.
+        measure: Without a cap, wrap ``env`` in a measure-only ``ForceCap(env, REFERENCE_FORCE,
+            enforce=False)`` instead of returning it bare: the actions pass unchanged, the safety
+            figures are recorded.
     """
     cap = check_max_force(max_force)
-    return env if cap is None else ForceCap(env, cap)
+    if cap is not None:
+        return ForceCap(env, cap)
+    return ForceCap(env, REFERENCE_FORCE, enforce=False) if measure else env

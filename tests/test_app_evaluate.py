@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -91,3 +92,43 @@ def test_render_frame_is_the_upright_agent_view_at_any_size_and_leaves_the_polic
             env.unwrapped.render_frame(0)
     finally:
         env.close()
+
+
+@pytest.mark.slow
+@pytest.mark.libero
+@pytest.mark.render
+def test_an_uncapped_eval_records_its_force_figures_behind_a_measure_only_wrapper(tmp_path):
+    import tasks
+    from app.evaluate import decoder_image_size, load, robust_env
+    from policies.evaluation import EvalConfig, evaluate
+    from tasks.safety import REFERENCE_FORCE, ForceCap
+
+    assert main(["make-test-policy", "--type", "act", "--out", str(tmp_path / "act")]) == 0
+    camera_map = "observation.images.image=image,observation.images.wrist_image=wrist"
+    out = tmp_path / "eval.json"
+    req = EvalRequest(
+        policy=str(tmp_path / "act"),
+        task="58",
+        cfg=EvalConfig(episodes=1),
+        max_episode_steps=10,
+        camera_map=camera_map,
+        tactile_noise="gaussian=0.2",  # a noisy sensor: forces for the wrapper to read in 10 steps
+        output=out,
+    )
+    run(req)
+    saved = json.loads(out.read_text())
+    safety = saved["safety"]
+    assert saved["max_contact_force"] is None and safety["enforced"] is False and safety["max_force"] == REFERENCE_FORCE
+    assert safety["steps"] == 10 and safety["episodes"] == 1 and safety["interventions"] == 0
+    assert safety["peak_force"][0] > 0
+    # the same episode without the measuring wrapper (only the noise): the same result
+    policy, head = load(req)
+    size = decoder_image_size(policy)
+    env = tasks.make_env("libero_90/58", tactile=True, image_size=size, seed=0, max_episode_steps=10)
+    bare, cap = robust_env(env, "gaussian=0.2", None, 0)
+    assert cap is None and not isinstance(bare, ForceCap)
+    try:
+        plain = evaluate(policy, bare, req.cfg, head, task="libero_90/58")
+    finally:
+        bare.close()
+    assert [dataclasses.asdict(r) for r in plain.results] == saved["results"]

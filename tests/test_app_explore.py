@@ -4,15 +4,18 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 import tasks
-from app.explore import Selection, explore, offline
+from app.explore import Selection, explore, offline, scene_env
 from tacex_dsrl import explore_experiment as ex
 from tacex_dsrl.errors import UserError
 from tacex_dsrl.learner import DrQLearner, MaxInfoSACLearner
+from tacex_dsrl.replay import ReplayBuffer
 from tacex_dsrl.types import ObservationSpec
 from tacex_dsrl.weights import ModalityWeights
+from tasks.safety import REFERENCE_FORCE, ForceCap
 
 
 def test_variants_are_typed_values_that_say_what_they_run():
@@ -72,6 +75,7 @@ def test_explore_runs_on_the_scene_env_then_resume_skips_and_a_second_start_is_r
     out = ex.run_dir(tmp_path, "single", "random", 0)
     saved = json.loads((out / "explore.json").read_text())
     assert saved["steps"] == 60 and saved["variant"] == "random" and saved["images"] is False
+    assert saved["safety"]["enforced"] is False and saved["safety"]["steps"] == 60  # measured without a cap
     env = tasks.make_env("explore/single", images=False)
     assert saved["objects"] == list(env.object_names)
     env.close()
@@ -102,3 +106,52 @@ def test_offline_without_a_buffer_is_refused_before_any_env_is_built(tmp_path, m
     monkeypatch.setattr(tasks, "make_env", no_env)
     with pytest.raises(UserError, match="run `tacex-dsrl explore` for it first"):
         offline(Selection(preset="short", seeds=(0,), out=tmp_path))
+
+
+def test_an_uncapped_run_records_its_force_figures_and_measuring_them_changes_no_transition(tmp_path):
+    # random actions seldom touch the cube in 90 steps; a noisy sensor gives the measuring wrapper forces to read
+    chosen = Selection(
+        preset="short",
+        variants=("random",),
+        seeds=(0,),
+        steps=90,
+        offline_updates=0,
+        out=tmp_path / "a",
+        tactile_noise="gaussian=0.2",
+    )
+    summary, _ = explore(chosen, report=lambda line: None)
+    out = ex.run_dir(tmp_path / "a", "single", "random", 0)
+    saved = json.loads((out / "explore.json").read_text())
+    safety = saved["safety"]
+    assert saved["max_contact_force"] is None and safety["enforced"] is False and safety["max_force"] == REFERENCE_FORCE
+    assert safety["steps"] == 90 and safety["episodes"] == 3 == len(safety["peak_force"])  # 30-step episodes
+    assert safety["interventions"] == 0 and safety["intervention_rate"] == 0.0
+    # the same run on the env without the measuring wrapper (only the noise) stores the same transitions, bit for bit
+    cfg = chosen.config()
+    env, cap = scene_env(cfg, "single", 0, False, chosen.sensor())
+    assert cap is None and not isinstance(env, ForceCap)
+    try:
+        ex.explore_run(env, "single", "random", 0, cfg, tmp_path / "bare")
+    finally:
+        env.close()
+    measured = ReplayBuffer.load(out / "buffer.safetensors").fields
+    bare = ReplayBuffer.load(tmp_path / "bare" / "buffer.safetensors").fields
+    assert measured.keys() == bare.keys()
+    for key in bare:
+        np.testing.assert_array_equal(measured[key], bare[key], err_msg=key)
+    # its figures are the buffer's: each episode's peak summed normal force (reset reading included)
+    normal = bare["next_obs/tactile"][:90, ..., 0].astype(np.float64).sum(axis=(1, 2))
+    first = bare["obs/tactile"][[0, 30, 60], ..., 0].astype(np.float64).sum(axis=(1, 2))
+    peaks = np.maximum(np.maximum(normal.reshape(3, 30).max(axis=1), first), 0.0)
+    np.testing.assert_allclose(safety["peak_force"], peaks, atol=0.02)  # the buffer holds float16
+    taxel = np.sqrt((bare["next_obs/tactile"][:90].astype(np.float64) ** 2).sum(-1)).max(axis=(1, 2))
+    over = lambda margin: int(((normal > REFERENCE_FORCE + margin) | (taxel > REFERENCE_FORCE + margin)).sum())
+    assert 0 < over(0.05) <= safety["violations"] <= over(-0.05)  # steps over 10 N, summed or at a taxel
+    assert saved["tactile_noise"] == "gaussian=0.2" and safety["peak_force_max"] > REFERENCE_FORCE
+    # and the summary row aggregates them (one seed: s.e. 0)
+    row = summary["scenes"]["single"]["variants"]["random"]["safety"]
+    assert tuple(row["peak_force_mean"]) == (pytest.approx(safety["peak_force_mean"]), 0.0)
+    assert row["violation_rate"][0] == pytest.approx(safety["violations"] / 90) and row["enforced"] is False
+    assert row["n_seeds"] == 1 and row["max_force"] == REFERENCE_FORCE
+    table = (tmp_path / "a" / "single_table.md").read_text()
+    assert f"{safety['peak_force_mean']:.2f} ± 0.00" in table and "at 10 N" in table

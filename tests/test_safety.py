@@ -8,7 +8,7 @@ import pytest
 from gymnasium import spaces
 
 from tacex_dsrl.errors import UserError
-from tasks.safety import ForceCap, contact_forces, wrap_force_cap
+from tasks.safety import REFERENCE_FORCE, ForceCap, contact_forces, wrap_force_cap
 
 SHAPE = (32, 64, 3)
 # Measured overshoot of the summed normal force above the cap on the over-squeeze below (impact transient
@@ -77,7 +77,7 @@ class LiberoLike(gym.Env):
             }
         )
         self.action_space = spaces.Box(-1, 1, (7,), np.float32)
-        self.force, self.executed = 0.0, []
+        self.force, self.executed, self.received = 0.0, [], []
 
     def _obs(self):
         t = np.zeros(SHAPE, np.float32)
@@ -89,7 +89,27 @@ class LiberoLike(gym.Env):
 
     def step(self, action):
         self.executed.append(np.array(action))
+        self.received.append(action)
         return self._obs(), 0.0, False, False, {}
+
+
+def test_measure_only_passes_the_policy_action_itself_and_counts_violations_at_the_reference_level():
+    inner = LiberoLike()
+    env = wrap_force_cap(inner, None, measure=True)
+    assert isinstance(env, ForceCap) and not env.enforce and env.max_force == REFERENCE_FORCE == 10.0
+    assert wrap_force_cap(inner, 20.0, measure=True).enforce  # a cap wins over measuring
+    env.reset()
+    push = np.array([0.5, 0.0, -1.0, 0.1, 0.0, 0.0, 1.0], np.float32)  # a capped env would hold and open here
+    forces = [12.0, 30.0, 4.0, 11.0]
+    for force in forces:
+        inner.force = force
+        _, _, _, _, info = env.step(push)
+        assert not info["safety/intervened"]
+    assert all(a is push for a in inner.received)  # not a copy, not a cast: the object the policy gave
+    stats = env.stats()
+    assert stats["enforced"] is False and stats["max_force"] == 10.0 and stats["steps"] == 4
+    assert stats["violations"] == sum(f > REFERENCE_FORCE for f in forces) == 3 and stats["interventions"] == 0
+    assert stats["peak_force"] == [30.0] and stats["intervention_rate"] == 0.0
 
 
 def test_libero_override_holds_the_pose_and_opens_for_one_step_after_a_reading_over_the_cap():
