@@ -155,3 +155,15 @@ def test_an_uncapped_run_records_its_force_figures_and_measuring_them_changes_no
     assert row["n_seeds"] == 1 and row["max_force"] == REFERENCE_FORCE
     table = (tmp_path / "a" / "single_table.md").read_text()
     assert f"{safety['peak_force_mean']:.2f} ± 0.00" in table and "at 10 N" in table
+
+
+@pytest.mark.slow
+def test_an_uncapped_n_env_run_merges_the_measured_force_figures_of_all_envs(tmp_path):
+    chosen = Selection(preset="short", variants=("random",), seeds=(1,), steps=70, out=tmp_path, num_envs=2)
+    explore(chosen, report=lambda line: None)
+    saved = json.loads((ex.run_dir(tmp_path, "single", "random", 1) / "explore.json").read_text())
+    safety = saved["safety"]
+    # two envs: a round of two 30-step episodes, then the last 10 steps as two 5-step ones
+    assert safety["steps"] == 70 and safety["episodes"] == 4 == len(safety["peak_force"])
+    assert safety["enforced"] is False and safety["max_force"] == REFERENCE_FORCE and safety["interventions"] == 0
+    assert saved["max_contact_force"] is None and saved["num_envs"] == 2
