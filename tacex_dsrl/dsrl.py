@@ -530,7 +530,8 @@ def train_dsrl(
     to_noise = steering_noise(noise_space)
     collector: Collector | VectorCollector
     if pooled:
-        collector = VectorCollector(ChunkedEnvPool(env, decoder, tcfg.query_frequency, to_noise), **collect)
+        pool = ChunkedEnvPool(env, decoder, tcfg.query_frequency, to_noise)
+        collector = VectorCollector(pool, **collect, earn="stored")  # updates run while the next chunks do
     else:
         collector = Collector(ChunkedEnv(env, decoder, tcfg.query_frequency, to_noise), **collect)
     writer = SummaryWriter(str(run.path / "tensorboard"), purge_step=state.env_step if ckpt else None)
@@ -611,6 +612,13 @@ def _chunk_store(t: Transition, variant: DSRLVariant, gamma: float) -> tuple[flo
     return reward + variant.intrinsic_reward(t.info.get("tactile_peak")), discount, None
 
 
+def _log_updates(writer, info: dict[str, float], updates_before: int, state: RunState) -> None:
+    """Writes the last update's scalars at the run's env step if updates ran since ``updates_before``."""
+    if state.updates > updates_before:
+        for key, value in info.items():
+            writer.add_scalar(key, value, state.env_step)
+
+
 def train_episode(collector: Collector, state: RunState, cfg: DSRLConfig, writer, bar) -> tuple[float, bool]:
     """One training episode of chunk transitions through the collector. Returns (return, success).
 
@@ -624,9 +632,7 @@ def train_episode(collector: Collector, state: RunState, cfg: DSRLConfig, writer
         t = collector.step()
         bar.update(t.env_steps)
         info = t.info
-        if state.updates > updates:
-            for key, value in collector.info.items():
-                writer.add_scalar(key, value, state.env_step)
+        _log_updates(writer, collector.info, updates, state)
         if t.done:
             break
     state.episode += 1
@@ -646,7 +652,7 @@ def train_round(collector: VectorCollector, state: RunState, cfg: DSRLConfig, wr
         ``episode``: its number, counted from 1; ``env``: j), in the order they ended.
     """
     n = collector.env.n
-    collector.reset([episode_seed(cfg.seed, state.episode + j) for j in range(n)])
+    collector.reset_round([episode_seed(cfg.seed, state.episode + j) for j in range(n)])
     infos: list[dict] = [{} for _ in range(n)]
     ended: list[tuple[int, int]] = []  # (env, env_step at its end)
     while collector.active and state.env_step < cfg.total_env_steps:
@@ -656,15 +662,11 @@ def train_round(collector: VectorCollector, state: RunState, cfg: DSRLConfig, wr
             infos[j] = t.info
             if t.done:
                 ended.append((j, env_step))
-        if state.updates > updates:
-            for key, value in collector.info.items():
-                writer.add_scalar(key, value, state.env_step)
+        _log_updates(writer, collector.info, updates, state)
     ended += [(j, state.env_step) for j in collector.active]  # cut at total_env_steps
     updates = state.updates
     collector.end_round()
-    if state.updates > updates:
-        for key, value in collector.info.items():
-            writer.add_scalar(key, value, state.env_step)
+    _log_updates(writer, collector.info, updates, state)
     records = [
         {
             "kind": "episode",

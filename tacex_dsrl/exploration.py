@@ -17,11 +17,13 @@ stream (torch, the action sampler, the replay sampler, the env's reset
 generator) and the history of logged scalars.
 
 Given a ``tacex_dsrl.vector.EnvPool`` of N envs instead of one env, the loop
-runs them in episode rounds (`VectorCollector`): exploration episodes have a
-fixed length and never terminate, so the N envs step in lockstep, every
-transition goes into the one buffer, the learner updates while the envs step,
-and checkpoints fall at round ends (all envs between episodes), so a resumed
-N-env run equals its uninterrupted twin. Env i of a run of seed s is seeded
+runs them in episode rounds (the rollout core's ``VectorCollector``, earning
+updates as steps start and reordering each round's block of the buffer env
+by env): exploration episodes have a fixed length and never terminate, so the
+N envs step in lockstep, every transition goes into the one buffer (which
+reads as whole episodes), the learner makes ``utd`` updates per env step
+collected while the envs step, and checkpoints fall at round ends (all envs
+between episodes), so a resumed N-env run equals its uninterrupted twin. Env i of a run of seed s is seeded
 ``tacex_dsrl.vector.worker_seed(s, i) = s * 1000 + i`` (the pool's factory
 builds it so, and its first reset gets that seed).
 
@@ -33,7 +35,7 @@ from __future__ import annotations
 import json
 import shutil
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,7 +53,7 @@ from tacex_dsrl.rollout import (
     Counters,
     StoreFn,
     Transition,
-    discounted,
+    VectorCollector,
     evaluate,
     mean_return,
     uniform_actions,
@@ -144,10 +146,10 @@ def run_exploration(
 ) -> ExplorationLog:
     """Collects ``steps`` env steps, updating ``learner`` ``cfg.utd`` times per step after warm-up.
 
-    The loop body is the rollout core's ``Collector``; this driver resets
-    episodes as they end, logs and checkpoints. Given an ``EnvPool``, the
-    envs run in episode rounds (`VectorCollector`, see the module docstring). With ``checkpoint_dir``, a
-    checkpoint is written there at the first episode end after every
+    The loop body is the rollout core's ``Collector``, or given an ``EnvPool``
+    its ``VectorCollector`` in episode rounds (see the module docstring); this
+    driver resets episodes (rounds) as they end, logs and checkpoints. With
+    ``checkpoint_dir``, a checkpoint is written there at the first episode (round) end after every
     ``checkpoint_every`` steps, and a run that finds one continues from it
     (pass a fresh learner and buffer: both are restored).
 
@@ -173,214 +175,53 @@ def run_exploration(
         raise ValueError(f"unknown reward mode {reward!r}; accepted: {', '.join(REWARD_MODES)}")
     if buffer.capacity < steps:
         raise ValueError(f"the buffer holds {buffer.capacity} transitions, fewer than the run's {steps} steps")
-    if isinstance(env, EnvPool):
-        return _run_rounds(
-            env, learner, buffer, steps, cfg, seed, reward, checkpoint_dir, checkpoint_every, log_every, behaviour
-        )
     rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
     prog = _Progress()
     if checkpoint_dir is not None and (Path(checkpoint_dir) / "state.json").exists():
         prog = _restore(Path(checkpoint_dir), env, learner, buffer, rng)
-    warmup = behaviour or uniform_actions(rng, env.action_space.shape[0])
-    collector = Collector(
-        env, buffer, cfg, warmup, learner, store=_exploration_store(reward, cfg.discount), counters=prog
-    )
+    args = (buffer, cfg, behaviour or uniform_actions(rng, env.action_space.shape[0]), learner)
+    store = _exploration_store(reward, cfg.discount)
     start = time.perf_counter() - prog.seconds
-    collector.reset(seed=seed if prog.env_step == 0 else None)
     next_checkpoint = (prog.env_step // checkpoint_every + 1) * checkpoint_every if checkpoint_every else 0
-    while prog.env_step < steps:
-        t = collector.step()
-        prog.info = collector.info
-        if prog.env_step % log_every == 0 and prog.info:
+
+    def logged(before: int, info: dict[str, float]) -> None:
+        """Keeps the last update's info, and a history row each time the run passes a multiple of log_every."""
+        prog.info = info
+        if prog.info and prog.env_step // log_every > before // log_every:
             prog.history.append({"step": prog.env_step, **{k: prog.info[k] for k in HISTORY_KEYS if k in prog.info}})
-        if t.done:
-            if checkpoint_every and checkpoint_dir is not None and next_checkpoint <= prog.env_step < steps:
-                prog.seconds = time.perf_counter() - start
-                _save(Path(checkpoint_dir), prog, env, learner, buffer, rng)
-                next_checkpoint = (prog.env_step // checkpoint_every + 1) * checkpoint_every
-            collector.reset()
-    prog.seconds = time.perf_counter() - start
-    return read_log(buffer, prog.info, prog.history, prog.updates, prog.seconds)
 
-
-def _run_rounds(
-    pool: EnvPool,
-    learner: SACLearner | None,
-    buffer: ReplayBuffer,
-    steps: int,
-    cfg: TrainConfig,
-    seed: int,
-    reward: str,
-    checkpoint_dir: Path | None,
-    checkpoint_every: int,
-    log_every: int,
-    behaviour: Callable[[dict, bool], np.ndarray] | None,
-) -> ExplorationLog:
-    """`run_exploration` over a pool: episode rounds; a checkpoint at the first round end after each period."""
-    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
-    prog = _Progress()
-    if checkpoint_dir is not None and (Path(checkpoint_dir) / "state.json").exists():
-        prog = _restore(Path(checkpoint_dir), pool, learner, buffer, rng)
-    warmup = behaviour or uniform_actions(rng, pool.action_space.shape[0])
-    collector = VectorCollector(
-        pool, buffer, cfg, warmup, learner, store=_exploration_store(reward, cfg.discount), counters=prog
-    )
-    start = time.perf_counter() - prog.seconds
-    seeds = [worker_seed(seed, i) for i in range(pool.n)] if prog.env_step == 0 else None
-    next_checkpoint = (prog.env_step // checkpoint_every + 1) * checkpoint_every if checkpoint_every else 0
-    while prog.env_step < steps:
-        collector.reset_round(seeds)
-        seeds = None
-        while collector.active and prog.env_step < steps:
-            before = prog.env_step
-            collector.step(limit=steps - prog.env_step)
-            prog.info = collector.info
-            if prog.info and prog.env_step // log_every > before // log_every:
-                prog.history.append(
-                    {"step": prog.env_step, **{k: prog.info[k] for k in HISTORY_KEYS if k in prog.info}}
-                )
-        collector.finish_round()
+    def checkpoint_if_due() -> None:
+        """At an episode (round) end: a checkpoint once a period has passed since the last one."""
+        nonlocal next_checkpoint
         if checkpoint_every and checkpoint_dir is not None and next_checkpoint <= prog.env_step < steps:
             prog.seconds = time.perf_counter() - start
-            _save(Path(checkpoint_dir), prog, pool, learner, buffer, rng)
+            _save(Path(checkpoint_dir), prog, env, learner, buffer, rng)
             next_checkpoint = (prog.env_step // checkpoint_every + 1) * checkpoint_every
+
+    if isinstance(env, EnvPool):
+        rounds = VectorCollector(env, *args, store=store, counters=prog, earn="started", reorder_rounds=True)
+        seeds = [worker_seed(seed, i) for i in range(env.n)] if prog.env_step == 0 else None
+        while prog.env_step < steps:
+            rounds.reset_round(seeds)
+            seeds = None
+            while rounds.active and prog.env_step < steps:
+                before = prog.env_step
+                rounds.step(limit=steps - prog.env_step)
+                logged(before, rounds.info)
+            rounds.end_round()
+            checkpoint_if_due()
+    else:
+        collector = Collector(env, *args, store=store, counters=prog)
+        collector.reset(seed=seed if prog.env_step == 0 else None)
+        while prog.env_step < steps:
+            before = prog.env_step
+            t = collector.step()
+            logged(before, collector.info)
+            if t.done:
+                checkpoint_if_due()
+                collector.reset()
     prog.seconds = time.perf_counter() - start
     return read_log(buffer, prog.info, prog.history, prog.updates, prog.seconds)
-
-
-@dataclass
-class VectorCollector:
-    """The rollout core's `Collector` over the N envs of a pool: episode rounds, updates while the envs step.
-
-    A round resets every env, then steps all envs whose episode goes on, in
-    lockstep (`step`), until every episode has ended. Each vector step starts
-    the envs on their actions (``step_async``), runs the learner updates the
-    step earns while they run, then collects and stores the N transitions, env
-    by env. Updates keep the single-env update-to-data ratio: ``schedule.utd``
-    per env step collected, so ``N * utd`` per vector step; they sample the
-    buffer as it was before the step, one vector step behind the serial loop.
-    Actions come from ``warmup`` (per env, in index order) before
-    ``schedule.warmup_steps`` env steps or without a learner, otherwise from
-    one batched ``learner.act`` over the N observations.
-
-    `finish_round` reorders the round's block of the buffer env by env, so
-    the buffer reads as the N episodes stored one after the other (what the
-    run's log and its per-episode metrics expect); drivers call it at a round's
-    end, before a checkpoint.
-
-    Args:
-        pool: The envs.
-        buffer: Receives the transitions; its spec picks what is stored and what the learner reads.
-        schedule: Batch size, utd, warm-up (and the discount of the default ``store``).
-        warmup: (obs, episode_start) -> action, the warm-up (or learner-less) behaviour.
-        learner: The learner (``act``, ``update``, ``device``), or None.
-        store: Transition -> (reward, discount, extras); default ``discounted(schedule.discount)``.
-        counters: The run's counters (restored ones on resume).
-    """
-
-    pool: EnvPool
-    buffer: ReplayBuffer
-    schedule: TrainConfig
-    warmup: Callable[[Any, bool], np.ndarray]
-    learner: Any = None
-    store: StoreFn | None = None
-    counters: Counters = field(default_factory=Counters)
-
-    def __post_init__(self) -> None:
-        n = self.pool.n
-        self.obs: list[Any] = [None] * n
-        self.first = [True] * n
-        self.active: list[int] = []  # envs whose episode goes on, in index order
-        self.info: dict[str, float] = {}  # the last update's
-        self._round: list[int] = []  # env of each transition stored in this round
-        self._round_start = len(self.buffer)
-        if self.store is None:
-            self.store = discounted(self.schedule.discount)
-
-    def reset_round(self, seeds: Sequence[int | None] | None = None) -> list[dict]:
-        """Starts a round: resets every env (env i with ``seeds[i]``; None: its own generator goes on).
-
-        Returns:
-            The reset infos, env by env.
-        """
-        if self.active:
-            raise RuntimeError(f"envs {self.active} are still in their episodes; a round resets them all at once")
-        self.finish_round()
-        results = self.pool.reset([None] * self.pool.n if seeds is None else list(seeds))
-        self.obs = [obs for obs, _ in results]
-        self.first, self.active = [True] * self.pool.n, list(range(self.pool.n))
-        return [info for _, info in results]
-
-    @property
-    def learning(self) -> bool:
-        """Whether the warm-up is collected and a learner acts and updates."""
-        return (
-            self.learner is not None and self.counters.env_step >= self.schedule.warmup_steps and len(self.buffer) > 0
-        )
-
-    def act(self, idx: Sequence[int]) -> list[np.ndarray]:
-        """The actions of envs ``idx`` at their current observations (warm-up behaviour or one batched sample)."""
-        if not self.learning:
-            return [np.asarray(self.warmup(self.obs[i], self.first[i]), dtype=np.float32) for i in idx]
-        spec = self.buffer.spec
-        batch = {k: np.stack([np.asarray(self.obs[i][k]) for i in idx]) for k in spec.modalities}
-        return list(self.learner.act(spec.observation(batch, self.learner.device)).cpu().numpy())
-
-    def step(self, limit: int | None = None) -> list[Transition]:
-        """One vector step of the active envs (the first ``limit`` of them), updating while they run.
-
-        Args:
-            limit: Step at most this many envs (the run's last step may need fewer than N).
-
-        Returns:
-            The transitions, in env order.
-        """
-        idx = self.active[:limit] if limit is not None else list(self.active)
-        if not idx:
-            raise RuntimeError("no env is in an episode: start a round with reset_round() first")
-        learning = self.learning
-        actions = self.act(idx)
-        self.pool.step_async(actions, idx)
-        try:
-            if learning:
-                self.update(len(idx) * self.schedule.utd)
-        finally:
-            results = self.pool.step_wait()
-        return [self._store(i, a, result) for i, a, result in zip(idx, actions, results)]
-
-    def _store(self, i: int, action: np.ndarray, result: tuple) -> Transition:
-        next_obs, reward, terminated, truncated, info = result
-        rewards = info["rewards"] if isinstance(info.get("rewards"), list) else [float(reward)]
-        t = Transition(self.obs[i], action, next_obs, rewards, bool(terminated), bool(truncated), info, self.first[i])
-        assert self.store is not None  # __post_init__ fills in the default
-        stored, discount, extras = self.store(t)
-        spec = self.buffer.spec
-        self.buffer.add(spec.convert(t.obs), action, stored, discount, t.terminated, spec.convert(next_obs), extras)
-        self._round.append(i)
-        self.counters.env_step += t.env_steps
-        self.counters.transitions += 1
-        self.obs[i], self.first[i] = next_obs, False
-        if t.done:
-            self.active.remove(i)
-        return t
-
-    def update(self, n: int) -> dict[str, float]:
-        """``n`` learner updates on sampled batches; returns the last one's info."""
-        for _ in range(n):
-            self.info = self.learner.update(self.buffer.sample(self.schedule.batch_size, self.learner.device))
-            self.counters.updates += 1
-        return self.info
-
-    def finish_round(self) -> None:
-        """Reorders the round's transitions in the buffer env by env (each episode contiguous); idempotent."""
-        start, n = self._round_start, len(self._round)
-        if n:
-            if len(self.buffer) != start + n:
-                raise RuntimeError("the buffer wrapped around or was written to outside the collector during a round")
-            order = np.argsort(np.asarray(self._round), kind="stable")
-            for values in self.buffer.fields.values():
-                values[start : start + n] = values[start : start + n][order]
-        self._round, self._round_start = [], len(self.buffer)
 
 
 def _exploration_store(reward: str, discount: float) -> StoreFn:

@@ -9,6 +9,13 @@
   (``online.run_online``, ``exploration.run_exploration``,
   ``dsrl.train_dsrl``) only decide when episodes reset and what happens at
   their ends (checkpoints, evaluations, logs).
+- ``VectorCollector`` is the same body over the N envs of a pool
+  (``ChunkedEnvPool`` for DSRL, ``tacex_dsrl.vector.EnvPool`` for
+  exploration) in episode rounds: one batched act per step, the learner's
+  updates running while the envs step. Both drivers configure it (which
+  updates a step runs, ``earn``; whether a round's block of the buffer is
+  reordered env by env, ``reorder_rounds``) instead of keeping loops of
+  their own.
 - ``run_episode`` / ``evaluate`` run whole episodes of a policy and return
   per-episode statistics.
 
@@ -383,18 +390,11 @@ class Counters:
 
 
 @dataclass
-class Collector:
-    """Acts in one env, stores every transition and updates the learner: the body of every training loop.
-
-    Before ``schedule.warmup_steps`` env steps (or always, without a learner)
-    actions come from ``warmup``; then from ``learner.act`` on the observation
-    ``buffer.spec`` describes. Each transition goes into ``buffer`` with what
-    ``store`` returns; once the warm-up is collected, ``schedule.utd`` updates
-    follow it, each on a sampled batch (passed through ``prepare_batch``) with
-    the bonus switched by ``bonus_active``.
+class _CollectorBase:
+    """What ``Collector`` and ``VectorCollector`` share: their fields, when they learn, storing and updating.
 
     Args:
-        env: A gymnasium-style env (a ``ChunkedEnv`` for DSRL).
+        env: The env (``Collector``: a gymnasium-style env, a ``ChunkedEnv`` for DSRL; ``VectorCollector``: a pool).
         buffer: Receives the transitions; its spec picks what is stored and what the learner reads.
         schedule: Batch size, utd, warm-up (and the discount of the default ``store``).
         warmup: (obs, episode_start) -> action, the warm-up (or learner-less) behaviour.
@@ -418,23 +418,65 @@ class Collector:
     counters: Counters = field(default_factory=Counters)
 
     def __post_init__(self) -> None:
-        self.obs: Any = None
-        self.first = True
-        self.episode_return = 0.0
         self.info: dict[str, float] = {}  # the last update's
         if self.store is None:
             self.store = discounted(self.schedule.discount)
+
+    @property
+    def learning(self) -> bool:
+        """Whether the warm-up is collected and a learner acts and updates."""
+        return self.learner is not None and self.counters.env_step >= self.schedule.warmup_steps
+
+    def _record(self, obs: Any, action: np.ndarray, result: tuple, first: bool) -> Transition:
+        """Stores the transition of an env step's ``result`` (obs, reward, terminated, truncated, info), counts it."""
+        next_obs, reward, terminated, truncated, info = result
+        rewards = info["rewards"] if isinstance(info.get("rewards"), list) else [float(reward)]
+        t = Transition(obs, action, next_obs, rewards, bool(terminated), bool(truncated), info, first)
+        assert self.store is not None  # __post_init__ fills in the default
+        stored, discount, extras = self.store(t)
+        spec = self.buffer.spec
+        self.buffer.add(spec.convert(t.obs), action, stored, discount, t.terminated, spec.convert(next_obs), extras)
+        self.counters.env_step += t.env_steps
+        self.counters.transitions += 1
+        return t
+
+    def _learn(self, env_step: int) -> dict[str, float]:
+        """The ``schedule.utd`` updates one transition earned, at the run's env step ``env_step``."""
+        for _ in range(self.schedule.utd):
+            batch = self.buffer.sample(self.schedule.batch_size, self.learner.device)
+            if self.prepare_batch is not None:
+                batch = self.prepare_batch(batch, env_step)
+            bonus = True if self.bonus_active is None else self.bonus_active(env_step)
+            self.info = self.learner.update(batch, bonus=bonus)
+            self.counters.updates += 1
+            if self.on_update is not None:
+                self.on_update(self.info)
+        return self.info
+
+
+@dataclass
+class Collector(_CollectorBase):
+    """Acts in one env, stores every transition and updates the learner: the body of every training loop.
+
+    Before ``schedule.warmup_steps`` env steps (or always, without a learner)
+    actions come from ``warmup``; then from ``learner.act`` on the observation
+    ``buffer.spec`` describes. Each transition goes into ``buffer`` with what
+    ``store`` returns; once the warm-up is collected, ``schedule.utd`` updates
+    follow it, each on a sampled batch (passed through ``prepare_batch``) with
+    the bonus switched by ``bonus_active``. Fields: see ``_CollectorBase``.
+    """
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.obs: Any = None
+        self.first = True
+        self.episode_return = 0.0
 
     def reset(self, seed: int | None = None) -> dict:
         """Starts an episode; returns the reset info."""
         self.obs, info = self.env.reset(seed=seed)
         self.first, self.episode_return = True, 0.0
         return info
-
-    @property
-    def learning(self) -> bool:
-        """Whether the warm-up is collected and a learner acts and updates."""
-        return self.learner is not None and self.counters.env_step >= self.schedule.warmup_steps
 
     def act(self) -> np.ndarray:
         """The action at the current observation (warm-up behaviour or the learner's sample)."""
@@ -446,121 +488,136 @@ class Collector:
     def step(self) -> Transition:
         """One act-step-store cycle, then the updates it earns; returns the transition."""
         action = self.act()
-        next_obs, reward, terminated, truncated, info = self.env.step(action)
-        rewards = info["rewards"] if isinstance(info.get("rewards"), list) else [float(reward)]
-        t = Transition(self.obs, action, next_obs, rewards, bool(terminated), bool(truncated), info, self.first)
-        assert self.store is not None  # __post_init__ fills in the default
-        stored, discount, extras = self.store(t)
-        spec = self.buffer.spec
-        self.buffer.add(spec.convert(t.obs), action, stored, discount, t.terminated, spec.convert(next_obs), extras)
-        self.counters.env_step += t.env_steps
-        self.counters.transitions += 1
-        self.episode_return += float(sum(rewards))
-        self.obs, self.first = next_obs, False
+        t = self._record(self.obs, action, self.env.step(action), self.first)
+        self.episode_return += float(sum(t.rewards))
+        self.obs, self.first = t.next_obs, False
         if self.learning:
             self.update()
         return t
 
     def update(self) -> dict[str, float]:
         """``schedule.utd`` learner updates on sampled batches; returns the last one's info."""
-        step = self.counters.env_step
-        for _ in range(self.schedule.utd):
-            batch = self.buffer.sample(self.schedule.batch_size, self.learner.device)
-            if self.prepare_batch is not None:
-                batch = self.prepare_batch(batch, step)
-            bonus = True if self.bonus_active is None else self.bonus_active(step)
-            self.info = self.learner.update(batch, bonus=bonus)
-            self.counters.updates += 1
-            if self.on_update is not None:
-                self.on_update(self.info)
-        return self.info
+        return self._learn(self.counters.env_step)
+
+
+EARN_MODES = ("stored", "started")
 
 
 @dataclass
-class VectorCollector:
-    """``Collector`` over the N envs of a ``ChunkedEnvPool``: one batched act and decode per query, N chunks at once.
+class VectorCollector(_CollectorBase):
+    """``Collector`` over the N envs of a pool, in episode rounds: one batched act per step, updates while envs step.
 
-    Each ``step`` picks the actions of the envs still in their episode (one
-    batched ``learner.act``, or the warm-up behaviour env by env in index
-    order), starts their chunks (``step_async``), runs the learner updates the
-    previously stored transitions earned while the workers step, then stores
-    the new transitions in env-index order. The update-to-data ratio is
-    ``Collector``'s: every transition from the one that completes the warm-up
-    on earns ``schedule.utd`` updates; they run one ``step`` later (or at
-    ``update_due``, which a driver calls at the end of an episode round so that
-    none is left pending at a checkpoint). Same fields as ``Collector``, with
-    ``env`` a ``ChunkedEnvPool`` (``n``, ``reset(seeds, indices)``,
-    ``step_async(actions, indices)``, ``step_wait()``).
+    ``env`` is a pool with ``n``, ``reset(seeds, indices=...)``,
+    ``step_async(actions, indices)`` and ``step_wait()``: a ``ChunkedEnvPool``
+    (DSRL: one batched decode per query, whole chunks in the workers) or a
+    ``tacex_dsrl.vector.EnvPool`` (exploration: one env step per worker).
+
+    A round starts every env's episode (``reset_round``, or ``reset`` for some
+    of them); each ``step`` picks the actions of the envs still in their
+    episode (one batched ``learner.act``, or the warm-up behaviour env by env
+    in index order), starts them (``step_async``), runs the due learner updates
+    while they step, then stores the transitions in env-index order;
+    ``end_round`` ends the round (running what updates are still due), so a
+    checkpoint after it holds none pending. An env whose episode ends early
+    waits for the round's end.
+
+    Updates keep ``Collector``'s ratio, ``schedule.utd`` per transition once
+    the warm-up is collected; ``earn`` says which ones a step runs:
+
+    - ``"stored"`` (DSRL): every transition stored from the one that completes
+      the warm-up on earns ``utd`` updates, which run while the next step's
+      envs step (or at ``end_round``): they sample a buffer that holds it.
+    - ``"started"`` (exploration): a step started with the warm-up collected
+      (and something in the buffer) earns ``utd`` updates per env it steps,
+      run while those envs step: they sample the buffer as it was before the
+      step, one step behind the serial loop, and none is left for the round's end.
+
+    With ``reorder_rounds``, ``end_round`` reorders the round's block of the
+    buffer env by env, so the buffer reads as the round's episodes stored one
+    after the other (what exploration's log and per-episode metrics expect).
+    Other fields: see ``_CollectorBase``.
     """
 
-    env: Any
-    buffer: ReplayBuffer
-    schedule: TrainConfig
-    warmup: Callable[[Any, bool], np.ndarray]
-    learner: Any = None
-    store: StoreFn | None = None
-    prepare_batch: Callable[[Batch, int], Batch] | None = None
-    bonus_active: Callable[[int], bool] | None = None
-    on_update: Callable[[dict], None] | None = None
-    counters: Counters = field(default_factory=Counters)
+    earn: str = "stored"
+    reorder_rounds: bool = False
 
     def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.earn not in EARN_MODES:
+            raise ValueError(f"unknown earn mode {self.earn!r}; accepted: {', '.join(EARN_MODES)}")
         n = self.env.n
         self.obs: list[Any] = [None] * n
         self.first = [True] * n
         self.episode_return = [0.0] * n
         self.active: list[int] = []  # envs in an episode, in index order
-        self.info: dict[str, float] = {}  # the last update's
-        self._due: list[int] = []  # env step counts of stored transitions whose updates have not run yet
-        if self.store is None:
-            self.store = discounted(self.schedule.discount)
+        self._due: list[int] = []  # env step counts of the earned updates that have not run yet
+        self._round: list[int] = []  # with reorder_rounds: the env of each transition stored in this round
+        self._round_start = len(self.buffer)
+
+    @property
+    def learning(self) -> bool:
+        """Whether the warm-up is collected and a learner acts and updates (``"started"``: on a non-empty buffer)."""
+        return super().learning and (self.earn == "stored" or len(self.buffer) > 0)
 
     def reset(self, seeds: Sequence[int | None], indices: Sequence[int] | None = None) -> list[dict]:
         """Starts episodes in envs ``indices`` (all if None) with ``seeds``; returns their reset infos."""
         indices = list(range(self.env.n)) if indices is None else list(indices)
-        results = self.env.reset(seeds, indices)
+        results = self.env.reset(list(seeds), indices=indices)
         for i, (obs, _) in zip(indices, results, strict=True):
             self.obs[i], self.first[i], self.episode_return[i] = obs, True, 0.0
         self.active = sorted(set(self.active) | set(indices))
         return [info for _, info in results]
 
-    @property
-    def learning(self) -> bool:
-        """Whether the warm-up is collected and a learner acts and updates."""
-        return self.learner is not None and self.counters.env_step >= self.schedule.warmup_steps
+    def reset_round(self, seeds: Sequence[int | None] | None = None) -> list[dict]:
+        """Ends the last round (``end_round``) and starts a new one: env i resets with ``seeds[i]``.
+
+        Args:
+            seeds: One seed per env; None: every env's own generator goes on.
+
+        Returns:
+            The reset infos, env by env.
+        """
+        if self.active:
+            raise RuntimeError(f"envs {self.active} are still in their episodes; a round resets them all at once")
+        self.end_round()
+        return self.reset([None] * self.env.n if seeds is None else seeds)
 
     def act(self, indices: Sequence[int]) -> np.ndarray:
         """The actions (K, action_dim) of envs ``indices`` at their current observations."""
         if not self.learning:
             return np.stack([np.asarray(self.warmup(self.obs[i], self.first[i]), dtype=np.float32) for i in indices])
-        batch = stack_observations([self.obs[i] for i in indices])
-        return self.learner.act(self.buffer.spec.observation(batch, self.learner.device)).cpu().numpy()
+        spec = self.buffer.spec
+        batch = {k: np.stack([np.asarray(self.obs[i][k]) for i in indices]) for k in spec.modalities}
+        return self.learner.act(spec.observation(batch, self.learner.device)).cpu().numpy()
 
-    def step(self) -> list[tuple[int, Transition, int]]:
-        """One batched act-step-store cycle over the active envs, the due updates running while they step.
+    def step(self, limit: int | None = None) -> list[tuple[int, Transition, int]]:
+        """One batched act-step-store cycle over the active envs (the first ``limit``), the due updates meanwhile.
+
+        Args:
+            limit: Step at most this many envs (a run's last step may need fewer than the active ones).
 
         Returns:
-            (env index, transition, the run's env step count after it) per active env, in index order.
+            (env index, transition, the run's env step count after it) per env stepped, in index order.
         """
-        indices = list(self.active)
+        indices = self.active[:limit] if limit is not None else list(self.active)
+        if not indices:
+            raise RuntimeError("no env is in an episode: start a round with reset_round() first")
+        if self.earn == "started" and self.learning:
+            self._due += [self.counters.env_step] * len(indices)
         actions = self.act(indices)
         self.env.step_async(list(actions), indices)
-        self.update_due()
-        results = self.env.step_wait()
-        assert self.store is not None  # __post_init__ fills in the default
-        spec, out = self.buffer.spec, []
-        for i, action, (next_obs, reward, terminated, truncated, info) in zip(indices, actions, results, strict=True):
-            rewards = info["rewards"] if isinstance(info.get("rewards"), list) else [float(reward)]
-            t = Transition(
-                self.obs[i], action, next_obs, rewards, bool(terminated), bool(truncated), info, self.first[i]
-            )
-            stored, discount, extras = self.store(t)
-            self.buffer.add(spec.convert(t.obs), action, stored, discount, t.terminated, spec.convert(next_obs), extras)
-            self.counters.env_step += t.env_steps
-            self.counters.transitions += 1
-            self.episode_return[i] += float(sum(rewards))
-            self.obs[i], self.first[i] = next_obs, False
-            if self.learning:
+        try:
+            self.update_due()
+        finally:
+            results = self.env.step_wait()
+        out = []
+        for i, action, result in zip(indices, actions, results, strict=True):
+            t = self._record(self.obs[i], action, result, self.first[i])
+            self.episode_return[i] += float(sum(t.rewards))
+            self.obs[i], self.first[i] = t.next_obs, False
+            if self.reorder_rounds:
+                self._round.append(i)
+            if self.earn == "stored" and self.learning:
                 self._due.append(self.counters.env_step)
             if t.done:
                 self.active.remove(i)
@@ -568,24 +625,24 @@ class VectorCollector:
         return out
 
     def update_due(self) -> dict[str, float]:
-        """Runs the updates the stored transitions earned and have not had yet; returns the last one's info."""
+        """Runs the updates earned that have not run yet; returns the last one's info."""
         due, self._due = self._due, []
         for env_step in due:
-            for _ in range(self.schedule.utd):
-                batch = self.buffer.sample(self.schedule.batch_size, self.learner.device)
-                if self.prepare_batch is not None:
-                    batch = self.prepare_batch(batch, env_step)
-                bonus = True if self.bonus_active is None else self.bonus_active(env_step)
-                self.info = self.learner.update(batch, bonus=bonus)
-                self.counters.updates += 1
-                if self.on_update is not None:
-                    self.on_update(self.info)
+            self._learn(env_step)
         return self.info
 
     def end_round(self) -> None:
-        """Ends every env's episode (those still running are cut) after running the due updates."""
+        """Ends every env's episode (those still running are cut) after running the due updates; idempotent."""
         self.update_due()
         self.active = []
+        start, n = self._round_start, len(self._round)
+        if n:
+            if len(self.buffer) != start + n:
+                raise RuntimeError("the buffer wrapped around or was written to outside the collector during a round")
+            order = np.argsort(np.asarray(self._round), kind="stable")
+            for values in self.buffer.fields.values():
+                values[start : start + n] = values[start : start + n][order]
+        self._round, self._round_start = [], len(self.buffer)
 
 
 def uniform_actions(
