@@ -27,7 +27,7 @@ from tacex_dsrl import losses
 from tacex_dsrl.bonus import tacex_bonus
 from tacex_dsrl.config import DynamicsConfig
 from tacex_dsrl.ensemble import EnsembleDynamics, RunningStats
-from tacex_dsrl.networks import FrozenFeatures
+from tacex_dsrl.networks import FrozenFeatures, adam
 from tacex_dsrl.types import Observation, ObservationSpec
 from tacex_dsrl.weights import ModalityWeights
 
@@ -85,8 +85,8 @@ class Curiosity(nn.Module):
         self.input_stats = RunningStats(sum(in_dims.values()), cfg.std_floor)
         self.gain_stats = RunningStats(1, 1e-6)
         self.log_lambda = nn.Parameter(torch.tensor(math.log(cfg.init_lambda)))
-        self.dynamics_opt = torch.optim.AdamW(self.dynamics.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-        self.lambda_opt = torch.optim.Adam([self.log_lambda], lr=cfg.lambda_lr)
+        self.dynamics_opt = adam(self.dynamics.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.lambda_opt = adam([self.log_lambda], lr=cfg.lambda_lr)
 
     @property
     def lam(self) -> torch.Tensor:
@@ -136,13 +136,22 @@ class Curiosity(nn.Module):
             self.gain_stats.std,
         )
 
-    @torch.no_grad()
-    def observe(self, feats: Features, actions: torch.Tensor) -> torch.Tensor:
-        """Folds a batch into the input and gain statistics; returns the batch's z-scored gain (B,)."""
-        self.input_stats.update(torch.cat(list(feats.values()), dim=-1))
-        _, parts = self.bonus(feats, actions)
-        self.gain_stats.update(parts["gain"][:, None])
-        return (parts["gain"] - self.gain_stats.mean.float()) / self.gain_stats.std
+    def observe(self, feats: Features, actions: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Folds a batch into the input and gain statistics.
+
+        Returns:
+            (the batch's z-scored gain (B,), detached; the members' predictions at the batch, modality ->
+            (E, B, d), with their graph: ``dynamics_step`` trains on them instead of predicting again, which
+            gives the same numbers as long as neither the statistics nor the ensemble change in between).
+        """
+        with torch.no_grad():
+            self.input_stats.update(torch.cat(list(feats.values()), dim=-1))
+        preds = self.predict(feats, actions)
+        with torch.no_grad():
+            _, parts = self.bonus_of({k: v.detach() for k, v in preds.items()})
+            self.gain_stats.update(parts["gain"][:, None])
+            z = (parts["gain"] - self.gain_stats.mean.float()) / self.gain_stats.std
+        return z, preds
 
     def targets(self, next_feats: Features, next_obs: Observation) -> Features:
         """Modality -> next-state prediction target (B, d)."""
@@ -151,13 +160,27 @@ class Curiosity(nn.Module):
         return next_feats
 
     def dynamics_step(
-        self, feats: Features, actions: torch.Tensor, next_targets: Features, rewards: torch.Tensor
+        self,
+        feats: Features,
+        actions: torch.Tensor,
+        next_targets: Features,
+        rewards: torch.Tensor,
+        preds: dict[str, torch.Tensor] | None = None,
     ) -> dict[str, float]:
-        """One AdamW step of the ensemble on standardized targets (each member sees the same batch)."""
+        """One AdamW step of the ensemble on standardized targets (each member sees the same batch).
+
+        Args:
+            feats: The ensemble's features of s.
+            actions: Actions (B, action_dim).
+            next_targets: Modality -> next-state target (``targets``).
+            rewards: Rewards (B,).
+            preds: The members' predictions at (feats, actions) with their graph, as ``observe`` returned
+                them since the last ensemble step; None predicts them here.
+        """
         raw = self.dynamics.targets(next_targets, rewards)
         self.dynamics.normalizer.update(raw)
         targets = self.dynamics.split(self.dynamics.normalizer.normalize(raw))
-        loss, info = losses.dynamics_loss(self.predict(feats, actions), targets)
+        loss, info = losses.dynamics_loss(self.predict(feats, actions) if preds is None else preds, targets)
         self.dynamics_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.dynamics_opt.step()

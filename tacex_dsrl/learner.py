@@ -26,7 +26,7 @@ from tacex_dsrl.config import LearnerConfig, from_dict, to_dict
 from tacex_dsrl.curiosity import Curiosity, summed_taxels  # noqa: F401  (summed_taxels is public here too)
 from tacex_dsrl.drq import shift_batch
 from tacex_dsrl.errors import UserError
-from tacex_dsrl.networks import Actor, DoubleCritic, Encoder, concat_features
+from tacex_dsrl.networks import Actor, DoubleCritic, Encoder, adam, concat_features, with_step_kernel
 from tacex_dsrl.types import Batch, Observation, ObservationSpec
 from tacex_dsrl.weights import ModalityWeights, parse_weights
 
@@ -70,9 +70,9 @@ class SACLearner(nn.Module):
         self.target_entropy = float(-action_dim if sac.target_entropy is None else sac.target_entropy)
         self.to(device)
         self.device = torch.device(device)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=sac.actor_lr)
-        self.critic_opt = torch.optim.Adam([*self.critic.parameters(), *self.encoder.parameters()], lr=sac.critic_lr)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=sac.temperature_lr)
+        self.actor_opt = adam(self.actor.parameters(), lr=sac.actor_lr)
+        self.critic_opt = adam([*self.critic.parameters(), *self.encoder.parameters()], lr=sac.critic_lr)
+        self.alpha_opt = adam([self.log_alpha], lr=sac.temperature_lr)
         self.num_updates = 0
 
     @property
@@ -111,16 +111,18 @@ class SACLearner(nn.Module):
             s2 = concat_features(next_feats)
             a2, logp2 = self.actor(s2)
             nq = torch.min(*self.target_critic(s2, a2))
-            rewards, next_bonus = batch.rewards, None
-            if cur is not None:
-                cf, cf2 = cur.features(batch.obs, feats), cur.features(batch.next_obs, next_feats)
-                z = cur.observe(cf, batch.actions)
-                info["bonus/gain_z_spread"] = z.std().item()
-                if bonus and cur.cfg.bonus == "intrinsic":
-                    rewards = rewards + z
-                    info["bonus/intrinsic_reward"] = z.mean().item()
-                elif bonus:
+        rewards, next_bonus, preds = batch.rewards, None, None
+        if cur is not None:
+            cf, cf2 = cur.features(batch.obs, feats), cur.features(batch.next_obs, next_feats)
+            z, preds = cur.observe(cf, batch.actions)  # preds keep their graph: the dynamics step trains on them
+            info["bonus/gain_z_spread"] = z.std().item()
+            if bonus and cur.cfg.bonus == "intrinsic":
+                rewards = rewards + z
+                info["bonus/intrinsic_reward"] = z.mean().item()
+            elif bonus:
+                with torch.no_grad():
                     next_bonus = cur.bonus(cf2, a2, cur.lam.detach())[0]
+        with torch.no_grad():
             target = losses.soft_td_target(
                 nq, logp2, rewards, batch.discounts, batch.dones, self.alpha, next_bonus, self.cfg.sac.backup_entropy
             )
@@ -140,13 +142,12 @@ class SACLearner(nn.Module):
         a_loss, a_info = losses.actor_loss(
             q, logp, self.alpha, None if gain is None or cur is None else cur.lam.detach() * gain
         )
-        self.actor_opt.zero_grad(set_to_none=True)
-        a_loss.backward(inputs=list(self.actor.parameters()))
-        self.actor_opt.step()
-
         t_loss, t_info = losses.temperature_loss(self.log_alpha, -logp.detach().mean(), self.target_entropy)
+        self.actor_opt.zero_grad(set_to_none=True)
         self.alpha_opt.zero_grad(set_to_none=True)
-        t_loss.backward()
+        # One backward pass serves both: the actor loss reads alpha detached, the temperature loss no actor weight.
+        (a_loss + t_loss).backward(inputs=[*self.actor.parameters(), self.log_alpha])
+        self.actor_opt.step()
         self.alpha_opt.step()
         info.update(c_info, **a_info, **t_info)
 
@@ -155,7 +156,8 @@ class SACLearner(nn.Module):
                 with torch.no_grad():
                     target_gain = cur.bonus(cf, self.target_actor(sd)[0])[0]
                 info.update(cur.lambda_step(gain.detach(), target_gain))
-            info.update(cur.dynamics_step(cf, batch.actions, cur.targets(cf2, batch.next_obs), batch.rewards))
+            next_targets = cur.targets(cf2, batch.next_obs)
+            info.update(cur.dynamics_step(cf, batch.actions, next_targets, batch.rewards, preds))
             soft_update(self.target_actor, self.actor, self.cfg.sac.tau)
         soft_update(self.target_critic, self.critic, self.cfg.sac.tau)
         self.num_updates += 1
@@ -203,7 +205,7 @@ class SACLearner(nn.Module):
                 )
         self.load_state_dict({k[len("model/") :]: v for k, v in tensors.items() if k.startswith("model/")})
         for name, opt in self.optimizers().items():
-            optimizer_from_flat(f"opt/{name}", opt, tensors, meta["optimizers"][name])
+            optimizer_from_flat(f"opt/{name}", opt, tensors, with_step_kernel(meta["optimizers"][name], opt))
         self.num_updates = int(theirs.get("num_updates", 0))
 
 

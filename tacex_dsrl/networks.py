@@ -7,6 +7,8 @@ latent robot state), iota the tactile feature, v the visual feature.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
+from typing import cast
 
 import torch
 from torch import nn
@@ -47,6 +49,38 @@ def symlog(x: torch.Tensor) -> torch.Tensor:
     idx = flat.nonzero().squeeze(1)
     nz = flat.index_select(0, idx)
     return torch.zeros_like(flat).index_copy_(0, idx, torch.log1p(nz.abs()).copysign_(nz)).view_as(x)
+
+
+def adam(
+    params: Iterable[torch.Tensor], lr: float, weight_decay: float | None = None
+) -> torch.optim.Adam | torch.optim.AdamW:
+    """Adam, or AdamW with ``weight_decay``, stepping every parameter in one fused kernel.
+
+    The same update rule as torch's default per-tensor loop (equal to it
+    within float rounding, about 1e-7 after 60 steps); with a few dozen
+    small tensors that loop's ten Python-level ops per tensor were a tenth of
+    an exploration update on the CPU.
+
+    Args:
+        params: The parameters (on the CPU or a CUDA device: the fused kernel's devices).
+        lr: Learning rate.
+        weight_decay: AdamW's decoupled weight decay; None gives Adam.
+    """
+    if weight_decay is None:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, fused=True)
+
+
+def with_step_kernel(desc: dict, opt: torch.optim.Optimizer) -> dict:
+    """A saved optimizer description (``checkpoint.optimizer_to_flat``) with ``opt``'s step kernel flags.
+
+    Which kernel steps (fused, foreach, per tensor) belongs to the running
+    code, not to the checkpoint: a checkpoint written before `adam` fused
+    its steps resumes with the fused kernel, its state moved where that
+    kernel wants it.
+    """
+    kernel = {k: opt.param_groups[0].get(k) for k in ("fused", "foreach")}
+    return {**desc, "param_groups": [{**group, **kernel} for group in desc["param_groups"]]}
 
 
 class VisualEncoder(nn.Module):
@@ -141,11 +175,27 @@ class FrozenFeatures(nn.Module):
         if self.spec.state_dim:
             feats["latent"] = obs.require("state").float()
         if self.tactile is not None:
-            feats["tactile"] = self.tactile(symlog(obs.require("tactile").float()).flatten(1))
+            feats["tactile"] = self._tactile(obs.require("tactile"))
         if self.visual is not None:
             image = obs.require("image")[:, :: self.stride, :: self.stride]
             feats["visual"] = self.visual(image.permute(0, 3, 1, 2).float().div(255.0).sub(0.5))
         return feats
+
+    def _tactile(self, tactile: torch.Tensor) -> torch.Tensor:
+        """tanh(Linear(symlog map)) of force maps (B, H, W, C), computing the Linear only for maps that sense force.
+
+        Off contact a map is all zeros, and Linear(0) is its bias exactly. Most
+        maps of an exploration batch are such maps; the symlog and the matmul over
+        all of them were the largest cost of a CPU exploration update.
+        """
+        assert self.tactile is not None  # only called when the spec has a tactile map
+        linear = cast(nn.Linear, self.tactile[0])
+        flat = tactile.flatten(1)
+        rows = flat.any(1).nonzero().squeeze(1)
+        pre = linear.bias.expand(len(flat), -1).clone()
+        if len(rows):
+            pre[rows] = linear(symlog(flat.index_select(0, rows).float()))
+        return torch.tanh(pre)
 
 
 class Encoder(nn.Module):

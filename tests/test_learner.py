@@ -186,3 +186,69 @@ def test_a_default_learner_uses_the_paper_constants():
         for o, t, p in zip(old, target.parameters(), online.parameters()):  # tau = 0.005 Polyak averaging
             torch.testing.assert_close(t, o + sac.tau * (p.detach() - o))
         assert any(not torch.equal(o, t) for o, t in zip(old, target.parameters()))
+
+
+def test_frozen_tactile_features_skip_only_the_maps_that_sense_no_force():
+    """The row-sparse frozen tactile features equal tanh(Linear(symlog(map))) over every map, zero maps included."""
+    from tacex_dsrl.networks import FrozenFeatures, symlog
+    from tacex_dsrl.types import Observation
+
+    spec = ObservationSpec(tactile_shape=(8, 16, 3), state_dim=2)
+    torch.manual_seed(0)
+    frozen = FrozenFeatures(spec, 6)
+    maps = torch.zeros(7, 8, 16, 3)
+    maps[1, 2, 3] = torch.tensor([2.0, -0.5, 0.25])  # one taxel of one map senses force
+    maps[4] = torch.randn(8, 16, 3).clamp_min(0)  # a dense map
+    maps[6, 7, 15, 1] = -3.0  # shear only
+    feats = frozen(Observation(tactile=maps, state=torch.zeros(7, 2)))["tactile"]
+    linear = frozen.tactile[0]
+    dense = torch.tanh(linear(symlog(maps).flatten(1)))
+    torch.testing.assert_close(feats, dense, rtol=0, atol=1e-6)
+    assert (feats[1] - feats[0]).abs().max() > 1e-3 and (feats[6] - feats[0]).abs().max() > 1e-3
+    empty = frozen(Observation(tactile=torch.zeros(3, 8, 16, 3), state=torch.zeros(3, 2)))["tactile"]
+    torch.testing.assert_close(empty, torch.tanh(linear.bias).expand(3, -1), rtol=0, atol=1e-7)  # the bias alone
+
+
+def test_the_dynamics_step_on_the_observed_predictions_equals_predicting_again():
+    """Training the ensemble on ``observe``'s predictions is the step a fresh prediction gives, bit for bit."""
+    learners = [make("maxinfo", seed=3), make("maxinfo", seed=3)]
+    batch = make_buffer(seed=2).sample(8)
+    for learner, reuse in zip(learners, (True, False)):
+        cur = learner.curiosity
+        feats = cur.features(batch.obs, learner.encoder(batch.obs))
+        nxt = cur.features(batch.next_obs, learner.encoder(batch.next_obs))
+        z, preds = cur.observe(feats, batch.actions)
+        assert z.shape == (8,) and not z.requires_grad
+        assert all(p.requires_grad and p.shape[:2] == (3, 8) for p in preds.values())
+        cur.dynamics_step(
+            feats, batch.actions, cur.targets(nxt, batch.next_obs), batch.rewards, preds if reuse else None
+        )
+    a, b = (dict(learner.curiosity.named_parameters()) for learner in learners)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    start = dict(make("maxinfo", seed=3).curiosity.named_parameters())
+    assert not torch.equal(a["dynamics.net.layers.0.weight"], start["dynamics.net.layers.0.weight"])
+
+
+def test_a_checkpoint_stepped_by_the_per_tensor_adam_resumes_on_the_fused_kernel(tmp_path):
+    """Old checkpoints (torch's default Adam, per-tensor loop) load, and their optimizers step fused from then on."""
+    learner, buf = make("maxinfo"), make_buffer()
+    for name, opt in learner.optimizers().items():  # an optimizer as the learner built them before fusing
+        group = opt.param_groups[0]
+        kind = type(opt)
+        kwargs = {"weight_decay": group["weight_decay"]} if kind is torch.optim.AdamW else {}
+        plain = kind(group["params"], lr=group["lr"], **kwargs)
+        owner = learner.curiosity if name in ("dynamics_opt", "lambda_opt") else learner
+        setattr(owner, name, plain)
+    for _ in range(2):
+        learner.update(buf.sample(8))
+    assert all(not opt.param_groups[0]["fused"] for opt in learner.optimizers().values())
+    learner.save(tmp_path / "old.safetensors")
+    loaded = load_learner(tmp_path / "old.safetensors")
+    assert all(opt.param_groups[0]["fused"] for opt in loaded.optimizers().values())
+    batch = buf.sample(8)
+    torch.manual_seed(5)
+    a = learner.update(batch)
+    torch.manual_seed(5)
+    b = loaded.update(batch)
+    assert a.keys() == b.keys()
+    assert all(a[k] == pytest.approx(b[k], rel=1e-4, abs=1e-5) for k in a)  # the same rule, float rounding apart
