@@ -5,7 +5,7 @@ Parts (``--parts``, default all three):
 * ``random``: uniform random actions on ``explore/<scene>`` with the camera
   (the render is the cost an env worker takes off the main process). N = 1 is
   today's single in-process env and the rollout core's ``Collector``; N > 1 is
-  an ``EnvPool`` of N workers and ``tacex_dsrl.exploration.VectorCollector``
+  an ``EnvPool`` of N workers and ``tacex_dsrl.rollout.VectorCollector`` (exploration's schedule)
   (episode rounds). Goal on 2 cores: N = 2 at least 1.6x N = 1.
 * ``learner``: the same with the CPU preset's learner updating
   (``tacex_dsrl.explore_experiment.cpu_learner_config``, variant ``--weights``,
@@ -67,9 +67,9 @@ def measure(
     Returns:
         ``{"n", "env_steps_per_s", "updates_per_s", "seconds"}``.
     """
-    from tacex_dsrl.exploration import VectorCollector, _exploration_store, make_buffer, spec_of
+    from tacex_dsrl.exploration import _exploration_store, make_buffer, spec_of
     from tacex_dsrl.explore_experiment import as_variant, cpu_learner_config, modalities
-    from tacex_dsrl.rollout import Collector, uniform_actions
+    from tacex_dsrl.rollout import Collector, VectorCollector, uniform_actions
     from tacex_dsrl.vector import EnvPool
 
     torch.manual_seed(seed)
@@ -85,7 +85,7 @@ def measure(
         args = (buffer, train, uniform_actions(np.random.default_rng(seed), 4), learner)
         store = _exploration_store("none", train.discount)
         if isinstance(env, EnvPool):
-            vector = VectorCollector(env, *args, store=store)
+            vector = VectorCollector(env, *args, store=store, earn="started", reorder_rounds=True)
             vector.reset_round()  # untimed, as the single env's first reset: the workers' renderers start here
             counters, advance = vector.counters, functools.partial(_rounds, vector)
         else:
