@@ -207,7 +207,7 @@ def plot(rows: list[dict], gain: list[dict], out: Path) -> None:
     )
     for ax, title in zip(axes, titles):
         ax.set_xticks(x, [f"{lv:g}" for lv in levels])
-        ax.set_xlabel("Gaussian tactile noise std per taxel (N)")
+        ax.set_xlabel("Gaussian tactile noise std per taxel (N; levels evenly spaced)")
         ax.set_title(title, fontsize=10)
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
