@@ -88,8 +88,8 @@ class DPPOConfig:
         sigma: Std of every denoising transition (0.1).
         num_steps: Denoising steps K (10).
         finetune_steps: The last steps that use the trained parameters (5). Only their draws carry a policy
-            gradient: where the outcome is decided earlier in the chain (``policies.toy``'s passage choice:
-            0.5% of its variance depends on the last 5 of 10 steps' draws, 13% with all 10) DPPO cannot learn.
+            gradient: where the outcome is decided earlier in the chain (``policies.toy``'s passage choice: none
+            of its variance depends on the last 5 of 10 steps' draws, 7% with all 10) DPPO cannot learn.
         gamma_denoise: Discount of the advantage over denoising steps (0.9).
         scope: Which parameters train: ``action_out_proj`` (default), ``action_projections``
             (π0: action/state/time projections), ``action_expert`` (π0: those plus the Gemma action

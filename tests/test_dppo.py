@@ -401,11 +401,13 @@ def toy_base(tmp_path_factory):
 
 
 def _passage_choices(toy_dppo: _ToyDPPO, x0s: int, draws: int, seed: int = 0) -> torch.Tensor:
-    """Whether the first chunk from the start heads right, (x0s, draws): per x_0, over the chain's step draws."""
+    """Whether the first chunk from the start heads right, (x0s, draws): per draw of x_0 and the frozen steps'
+    noise (rows), over the fine-tuned steps' draws (columns)."""
     d = toy_dppo.dppo
     g = torch.Generator().manual_seed(seed)
     noise = d.sample_noise(x0s * draws, g)
-    noise[:, 0] = torch.randn(x0s, *noise.shape[2:], generator=g).repeat_interleave(draws, 0)
+    frozen = d.chain.cfg.num_steps - d.chain.cfg.finetune_steps  # noise[:, 1 : frozen + 1]: the frozen steps' draws
+    noise[:, : frozen + 1] = torch.randn(x0s, frozen + 1, *noise.shape[2:], generator=g).repeat_interleave(draws, 0)
     obs = {"state": np.tile(np.array([[0.0, -0.7, 1.0]], np.float32), (x0s * draws, 1))}
     return (d.sample(obs, noise)[2][:, :, 0].sum(1) > 0).float().view(x0s, draws)
 
@@ -413,11 +415,11 @@ def _passage_choices(toy_dppo: _ToyDPPO, x0s: int, draws: int, seed: int = 0) ->
 @pytest.mark.slow
 def test_on_the_toy_the_fine_tuned_steps_decide_the_passage_only_when_they_include_the_early_ones(toy_base):
     # Why DPPO with the issue's defaults (the last 5 of 10 steps) cannot learn the toy: its success is which passage
-    # the first chunk takes, and that is decided by x_0 and the early (frozen) steps. The policy gradient only sees
-    # the outcome's dependence on the fine-tuned steps' draws: its share of the choice's variance is measured here.
+    # the first chunk takes, and that is decided by x_0 and the early (frozen) steps and their draws. The policy
+    # gradient only sees the outcome's dependence on the fine-tuned steps' draws: that share of the choice's variance.
     def share(cfg: DPPOConfig) -> float:
         right = _passage_choices(_ToyDPPO(toy_base, cfg), 200, 16)
         return (right.var(1, unbiased=False).mean() / right.var(unbiased=False)).item()
 
     late, every = share(DPPOConfig(finetune_steps=5)), share(DPPOConfig(finetune_steps=10))
-    assert late < 0.03 and every > 0.06, (late, every)  # measured: 0.005 and 0.127
+    assert late < 0.01 and every > 0.03, (late, every)  # measured: 0.000 and 0.070 (200 x 16 draws)
