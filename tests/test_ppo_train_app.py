@@ -269,7 +269,7 @@ def _dppo_args(out: Path, steps: int = 160):
 @pytest.fixture(scope="module")
 def finished_dppo_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("dppo-uninterrupted") / "run"
-    done = _run_cli(_dppo_args(out))
+    done = _run_cli(_dppo_args(out), timeout=1500)  # 600 s ran out on a loaded 2-core machine
     assert done.returncode == 0, done.stderr[-3000:]
     return out, done
 
@@ -304,6 +304,51 @@ def test_a_short_dppo_run_saves_the_fine_tuned_vla_as_a_lerobot_policy(finished_
     assert json.loads((out / "policy" / "config.json").read_text())["num_inference_steps"] == 10
     summary = json.loads((out / "summary.json").read_text())
     assert 0 <= summary["final_return"] <= 1 and summary["base_success_rate"] is not None
+
+
+@pytest.mark.slow
+@pytest.mark.libero
+@pytest.mark.render
+def test_tacex_dsrl_eval_loads_and_evaluates_the_fine_tuned_policy_a_dppo_run_wrote(finished_dppo_run, tmp_path):
+    out, _ = finished_dppo_run
+    policy = out / "policy"
+    assert (policy / pf.SIZE_FILE).is_file()  # the shrunk π0's sizes travel with its fine-tuned copy
+    # a fresh process without the test's shrunk-π0 context, as a user runs it
+    args = ["--task", "58", "--episodes", "2", "--seed", "4", "--max-episode-steps", "40"]
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cli.main",
+            "eval",
+            "--policy",
+            str(policy),
+            *args,
+            "--output",
+            str(tmp_path / "e.json"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "libero_90/58" in done.stdout and "success rate" in done.stdout
+    summary = json.loads((tmp_path / "e.json").read_text())
+    assert summary["episodes"] == 2 and [r["steps"] for r in summary["results"]] == [40, 40]
+    assert summary["policy"] == str(policy)
+    # what that eval loads is the fine-tuned VLA (LeRobot's own sampler at DPPO's 10 steps), not the base policy
+    from policies.runner import load_policy
+
+    loaded = load_policy(policy)
+    assert loaded.policy.config.num_inference_steps == 10
+    tensors, _ = load_tensors(out / "checkpoints" / "step_000000160" / "learner.safetensors")
+    original = pf.load_tiny("pi0").policy.model.state_dict()
+    mine = loaded.policy.model.state_dict()
+    trained = [k[len("trainable/") :] for k in tensors if k.startswith("trainable/")]
+    assert trained and all(torch.equal(mine[k], tensors[f"trainable/{k}"]) for k in trained)
+    assert not all(torch.equal(mine[k], original[k]) for k in trained)
+    assert all(torch.equal(mine[k], original[k]) for k in mine if k not in trained)
 
 
 @pytest.mark.slow
