@@ -18,11 +18,11 @@ force, violations, interventions; for DrQ its online-return evaluation episodes
 are included, they run on the same env). Without a cap the exploration env is
 behind a measure-only ``ForceCap`` (``tasks.safety.REFERENCE_FORCE``,
 ``enforce=False``: the actions pass unchanged), so an uncapped run records the
-same figures (``"enforced": false``, violations counted at 10 N). The figures
-cover the steps since the run last started: a run resumed from its checkpoint
-records those after the resume (``safety.steps`` says how many). The exploration checkpoint
-saves and restores the noise wrapper's sensor state, so a noisy run resumes bit
-for bit. The offline phase evaluates on an env with the same noise and cap.
+same figures (``"enforced": false``, violations counted at 10 N). The exploration
+checkpoint saves and restores the noise wrapper's sensor state and the cap's
+per-episode counts, so a noisy or capped run resumes bit for bit and reports
+the figures of all its steps (a checkpoint written before the counts were kept
+reports those since the resume). The offline phase evaluates on an env with the same noise and cap.
 """
 
 from __future__ import annotations

@@ -308,7 +308,12 @@ def _save(root: Path, prog: _Progress, env, learner: SACLearner | None, buffer: 
     }
     if isinstance(env, EnvPool):
         envs = env.apply(env_state)
-        state.update(num_envs=env.n, env_rng=[e["env_rng"] for e in envs], sensors=[e["sensors"] for e in envs])
+        state.update(
+            num_envs=env.n,
+            env_rng=[e["env_rng"] for e in envs],
+            sensors=[e["sensors"] for e in envs],
+            safety=[e["safety"] for e in envs],
+        )
     else:
         state.update(env_state(env))
     atomic_write(tmp / "state.json", lambda p: Path(p).write_text(json.dumps(state)))
@@ -339,10 +344,14 @@ def _restore(root: Path, env, learner: SACLearner | None, buffer: ReplayBuffer, 
             f"({restored.spec}, capacity {restored.capacity}); resume with the same settings or start afresh"
         )
     if isinstance(env, EnvPool):
-        saved = [{"env_rng": r, "sensors": s} for r, s in zip(state["env_rng"], state["sensors"])]
+        safety = state.get("safety", [[]] * env.n)  # checkpoints written before the force figures were kept
+        saved = [
+            {"env_rng": r, "sensors": s, "safety": f} for r, s, f in zip(state["env_rng"], state["sensors"], safety)
+        ]
         env.apply(restore_env_state, [(e, str(root)) for e in saved])
     else:
-        restore_env_state(env, {"env_rng": state["env_rng"], "sensors": state.get("sensors", [])}, str(root))
+        saved_env = {k: state[k] for k in ("env_rng", "sensors", "safety") if k in state}
+        restore_env_state(env, {"sensors": [], **saved_env}, str(root))
     buffer.restore_from(restored)
     if learner is not None:
         learner.load(root / "learner.safetensors")
@@ -359,11 +368,15 @@ def _restore(root: Path, env, learner: SACLearner | None, buffer: ReplayBuffer, 
 
 
 def env_state(env) -> dict[str, Any]:
-    """What a checkpoint keeps of one env: its reset generator and its sensor wrappers' state (JSON-ready).
+    """What a checkpoint keeps of one env: its reset generator, its sensor wrappers' state and its force cap's counts.
 
     Module-level, so an ``EnvPool`` can ``apply`` it in each worker.
     """
-    return {"env_rng": env.unwrapped.get_rng_state(), "sensors": [w.get_sensor_state() for w in _sensor_wrappers(env)]}
+    return {
+        "env_rng": env.unwrapped.get_rng_state(),
+        "sensors": [w.get_sensor_state() for w in _sensor_wrappers(env)],
+        "safety": [w.get_counter_state() for w in _wrappers_with(env, "get_counter_state")],
+    }
 
 
 def restore_env_state(env, state: dict[str, Any], root: str = "the checkpoint") -> None:
@@ -386,6 +399,10 @@ def restore_env_state(env, state: dict[str, Any], root: str = "the checkpoint") 
     env.unwrapped.set_rng_state(state["env_rng"])
     for wrapper, sensor in zip(sensors, state["sensors"]):
         wrapper.set_sensor_state(sensor)
+    caps, counts = _wrappers_with(env, "get_counter_state"), state.get("safety", [])
+    if len(caps) == len(counts):  # an older checkpoint kept none: its run reports the figures since the resume
+        for wrapper, count in zip(caps, counts):
+            wrapper.set_counter_state(count)
 
 
 def _sensor_wrappers(env) -> list:
@@ -393,9 +410,14 @@ def _sensor_wrappers(env) -> list:
 
     A resumed run restores them, so a corrupted sensor's drift and noise stream continue as uninterrupted.
     """
+    return _wrappers_with(env, "get_sensor_state")
+
+
+def _wrappers_with(env, method: str) -> list:
+    """The wrappers around ``env`` whose class defines ``method``, outermost first."""
     found = []
     while env is not None and env is not getattr(env, "unwrapped", None):
-        if hasattr(type(env), "get_sensor_state"):
+        if hasattr(type(env), method):
             found.append(env)
         env = getattr(env, "env", None)
     return found

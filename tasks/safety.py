@@ -73,7 +73,7 @@ figures compare with a capped run's.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any, overload
 
 import gymnasium as gym
@@ -335,6 +335,21 @@ class ForceCap(gym.Wrapper):
             "safety/violations": ep.violations,
             "safety/interventions": ep.interventions,
         }
+
+    def get_counter_state(self) -> dict[str, Any]:
+        """The per-episode figures so far and the executed grip (JSON-ready), for a checkpoint.
+
+        Exploration checkpoints are taken between episodes, so this with the
+        env's own state is all a resumed run needs to report the same `stats`
+        as its uninterrupted twin.
+        """
+        return {"episode": asdict(self.episode), "done": [asdict(e) for e in self._done.episodes], "grip": self._grip}
+
+    def set_counter_state(self, state: dict[str, Any]) -> None:
+        """Restores what `get_counter_state` returned."""
+        self.episode = EpisodeSafety(**state["episode"])
+        self._done = _Finished([EpisodeSafety(**e) for e in state["done"]])
+        self._grip = float(state["grip"])
 
     def stats(self) -> dict[str, Any]:
         """Summary of the finished episodes (and the current one if it has steps), JSON-ready.

@@ -125,3 +125,36 @@ def test_a_checkpoint_from_other_settings_is_refused(tmp_path):
             checkpoint_dir=tmp_path / "r" / "ckpt",
             checkpoint_every=EVERY,
         )
+
+
+def test_a_capped_run_resumes_with_its_force_figures(tmp_path):
+    from tasks.safety import ForceCap
+
+    def run(tmp, crash_at=None):
+        torch.manual_seed(0)
+        env = ForceCap(tasks.make_env("explore/single", images=False, max_episode_steps=25, seed=0), 0.5)
+        if crash_at is not None:
+            step, count = env.env.step, [0]
+
+            def crashing(action):
+                count[0] += 1
+                if count[0] > crash_at:
+                    raise Crash("killed")
+                return step(action)
+
+            env.env.step = crashing
+        spec = spec_of(env.observation_space, ("tactile", "state"))
+        learner = MaxInfoSACLearner(spec, 4, parse_weights("0,1,0"), CFG)
+        buffer = make_buffer(spec, 4, 1, STEPS, seed=0)
+        run_exploration(
+            env, learner, buffer, STEPS, CFG.train, seed=3, checkpoint_dir=tmp / "ckpt", checkpoint_every=EVERY
+        )
+        return env.stats(), buffer
+
+    twin, twin_buffer = run(tmp_path / "twin")
+    with pytest.raises(Crash):
+        run(tmp_path / "stopped", crash_at=140)
+    resumed, buffer = run(tmp_path / "stopped")
+    np.testing.assert_array_equal(twin_buffer.fields["obs/tactile"], buffer.fields["obs/tactile"])
+    assert twin["steps"] == STEPS and twin["episodes"] == STEPS // 25
+    assert resumed == twin  # without the counts in the checkpoint, steps would be 200 - 125 = 75
