@@ -281,6 +281,7 @@ def load_config(policy: str | Path) -> tuple[Any, Path]:
     Raises:
         FileNotFoundError: Files are missing, or the repo id cannot be downloaded.
     """
+    import lerobot.policies  # noqa: F401  (registers every policy config type; a fresh process knows none)
     from lerobot.configs import PreTrainedConfig
 
     path = resolve_pretrained(policy, POLICY_FILES, "policy")
