@@ -43,7 +43,23 @@ from tacex_dsrl.types import Batch
 Recorder = Callable[[Any, dict], None]  # (env, obs) -> None, called after the reset and after every env step
 
 
-class ChunkRunner:
+class _EnvView:
+    """Forwards what it does not define to ``self.env`` (gymnasium's wrapper reach, without its checks)."""
+
+    env: Any
+    _own: tuple[str, ...] = ("env",)  # attributes set in __init__: never forwarded (unpickling looks them up first)
+
+    @property
+    def unwrapped(self):
+        return self.env.unwrapped
+
+    def __getattr__(self, name: str):
+        if name in self._own:
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+
+class ChunkRunner(_EnvView):
     """Runs whole action chunks on one env: what ``ChunkedEnv`` executes, and what an ``EnvPool`` worker holds.
 
     ``run_chunk(actions)`` runs the actions one env step each; cameras render only
@@ -62,15 +78,6 @@ class ChunkRunner:
 
     def __init__(self, env, recorder: Recorder | None = None) -> None:
         self.env, self.recorder = env, recorder
-
-    @property
-    def unwrapped(self):
-        return self.env.unwrapped
-
-    def __getattr__(self, name: str):
-        if name == "env":
-            raise AttributeError(name)
-        return getattr(self.env, name)
 
     def get_attr(self, name: str, default: Any = None) -> Any:
         """An attribute of the unwrapped env, or ``default`` (``EnvPool.call("get_attr", [(name,)])`` reads one)."""
@@ -114,7 +121,7 @@ class ChunkRunner:
         self.env.close()
 
 
-class ChunkedEnv:
+class ChunkedEnv(_EnvView):
     """An env whose step decodes one action chunk and executes its first ``query_frequency`` actions.
 
     The decoder reads the observation of the query (the reset's or the
@@ -133,6 +140,8 @@ class ChunkedEnv:
         recorder: Called with (env, obs) after the reset and every env step, with images rendered every step
             (a video); None records nothing. It can be set between episodes.
     """
+
+    _own = ("env", "runner")
 
     def __init__(
         self,
@@ -153,15 +162,6 @@ class ChunkedEnv:
     @recorder.setter
     def recorder(self, recorder: Recorder | None) -> None:
         self.runner.recorder = recorder
-
-    @property
-    def unwrapped(self):
-        return self.env.unwrapped
-
-    def __getattr__(self, name: str):
-        if name in ("env", "runner"):
-            raise AttributeError(name)
-        return getattr(self.env, name)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         """Resets the env (its observation, with the images a reset renders, is the first query's)."""
@@ -276,7 +276,7 @@ class ChunkedEnvPool:
         self.pool.close()
 
 
-class ImagesOnDemandEnv:
+class ImagesOnDemandEnv(_EnvView):
     """A per-step env for a policy that reads cameras only sometimes (LeRobot's ``select_action`` policies).
 
     Before each step it asks ``wants_images()`` whether the observation that
@@ -299,15 +299,6 @@ class ImagesOnDemandEnv:
         recorder: Recorder | None = None,
     ) -> None:
         self.env, self.wants_images, self.on_reset, self.recorder = env, wants_images, on_reset, recorder
-
-    @property
-    def unwrapped(self):
-        return self.env.unwrapped
-
-    def __getattr__(self, name: str):
-        if name == "env":
-            raise AttributeError(name)
-        return getattr(self.env, name)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         if self.on_reset is not None:
