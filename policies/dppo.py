@@ -89,7 +89,8 @@ class DPPOConfig:
         num_steps: Denoising steps K (10).
         finetune_steps: The last steps that use the trained parameters (5). Only their draws carry a policy
             gradient: where the outcome is decided earlier in the chain (``policies.toy``'s passage choice: none
-            of its variance depends on the last 5 of 10 steps' draws, 7% with all 10) DPPO cannot learn.
+            of its variance depends on the last 5 of 10 steps' draws, 7% with all 10) DPPO cannot learn; where
+            the late steps matter (the toy's deadline task, ``toy.dppo_env``: speed) it does.
         gamma_denoise: Discount of the advantage over denoising steps (0.9).
         scope: Which parameters train: ``action_out_proj`` (default), ``action_projections``
             (π0: action/state/time projections), ``action_expert`` (π0: those plus the Gemma action

@@ -64,17 +64,25 @@ class TwoPassageEnv(gym.Env):
     Reward 1 and termination on reaching the goal disc; truncation after
     ``horizon`` steps.
 
+    With a ``deadline`` the goal must be reached within that many steps: an
+    episode still short of it then ends as a failure (terminated, reward 0; the
+    task is lost, not cut short, so a learner must not bootstrap past it). In
+    the open world that is DPPO's toy (``dppo_experiment``): the passage no
+    longer matters, speed does, and an action's speed is what the late
+    denoising steps that DPPO fine-tunes control.
+
     Args:
         horizon: Episode length in steps.
         open_world: Open both passages (how the demonstrations were recorded).
+        deadline: Steps within which the goal must be reached, or None (no deadline).
     """
 
     metadata = {"render_modes": []}
     observation_space = spaces.Dict({"state": spaces.Box(-1.0, 1.0, (3,), np.float32)})
     action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
 
-    def __init__(self, horizon: int = 60, open_world: bool = False) -> None:
-        self.horizon, self.open_world = horizon, open_world
+    def __init__(self, horizon: int = 60, open_world: bool = False, deadline: int | None = None) -> None:
+        self.horizon, self.open_world, self.deadline = horizon, open_world, deadline
         self.p, self.side, self.t = START.copy(), 1.0, 0
 
     def request_images(self) -> None:
@@ -103,7 +111,9 @@ class TwoPassageEnv(gym.Env):
             self.p = target
         self.t += 1
         success = bool(np.linalg.norm(self.p - GOAL) < GOAL_RADIUS)
-        return self._obs(), float(success), success, self.t >= self.horizon, {"is_success": success}
+        late = self.deadline is not None and self.t >= self.deadline
+        terminated, truncated = success or late, not (success or late) and self.t >= self.horizon
+        return self._obs(), float(success), terminated, truncated, {"is_success": success}
 
 
 def expert_action(p: np.ndarray, mode: float, stage: int) -> tuple[np.ndarray, int]:
@@ -330,13 +340,16 @@ class StateDiffusionDecoder:
             observation: ``{"state": (3,) or (B, 3)}``.
             noise: Initial DDIM noise.
         """
+        self.policy.reset()
+        actions = self.policy.predict_action_chunk(self.preprocess(observation), noise=noise.to(torch.float32))
+        return self.postprocessor(actions).float()
+
+    def preprocess(self, observation: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        """The policy's normalized input batch (B, 1, ...) from ``{"state": (3,) or (B, 3)}``."""
         state = torch.as_tensor(np.asarray(observation["state"]), dtype=torch.float32)
         state = state[None] if state.ndim == 1 else state
         batch = self.preprocessor({"observation.state": state[:, :2], "observation.environment_state": state[:, 2:]})
-        batch = {k: v[:, None] for k, v in batch.items() if k.startswith("observation.")}
-        self.policy.reset()
-        actions = self.policy.predict_action_chunk(batch, noise=noise.to(torch.float32))
-        return self.postprocessor(actions).float()
+        return {k: v[:, None] for k, v in batch.items() if k.startswith("observation.")}
 
 
 def load_base_policy(directory: Path) -> StateDiffusionDecoder:
@@ -443,4 +456,79 @@ def steering_experiment(
         "bc_loss": bc["final_loss"],
         "bc_wall_s": bc["wall_s"],
         "dsrl_wall_s": time.perf_counter() - start,
+    }
+
+
+# DPPO's toy: the open world with a deadline. The base policy needs 32 +- 2 steps to the goal (seeds 0 and 1, 200
+# episodes each), so 31 leaves it about 40 % success, and a faster policy can do far better (the shortest way
+# round the block takes about 25 steps).
+DPPO_DEADLINE = 31
+
+
+def dppo_env() -> TwoPassageEnv:
+    """DPPO's toy task: both passages open, the goal within ``DPPO_DEADLINE`` steps."""
+    return TwoPassageEnv(open_world=True, deadline=DPPO_DEADLINE)
+
+
+def dppo_toy_config(**overrides: Any) -> Any:
+    """DPPO sized for the toy on a CPU (as ``STEERING`` is for SAC): the issue's chain (10 steps, the last 5
+    fine-tuned, sigma 0.1, the U-Net's output projection), with a larger actor learning rate and ratio clip
+    than the π0 settings (1e-3 and 0.05 against 5e-5 and 1e-2) and a small value MLP."""
+    from policies.dppo import DPPOConfig
+
+    return DPPOConfig(**{"actor_lr": 1e-3, "clip": 0.05, "hidden": (64, 64), **overrides})
+
+
+def dppo_experiment(
+    run_dir: Path,
+    seed: int = 0,
+    episodes: int = 100,
+    env_steps: int = 30_000,
+    queries_per_rollout: int = 64,
+    base_cfg: BasePolicyConfig = BasePolicyConfig(),
+    dppo_cfg: Any = None,
+) -> dict:
+    """Trains the base policy, measures it, fine-tunes it with DPPO on ``dppo_env``, measures it again.
+
+    Both measurements are the app's DPPO evaluation (``tacex_dsrl.dsrl.evaluate_base`` on
+    ``DPPODecoder.mean_decoder``: Gaussian x_0, no per-step noise, the same draws and reset seeds
+    ``EVAL_SEED + i``); before any update that sampler is the base policy's own LeRobot sampler.
+
+    Args:
+        run_dir: Scratch directory (the base policy checkpoint).
+        seed: Seed of the demos, the base policy and the DPPO run.
+        episodes: Evaluation episodes.
+        env_steps: DPPO training budget in env steps.
+        queries_per_rollout: Chunk transitions per DPPO update.
+        base_cfg: Base policy sizes and budget (its seed is replaced by ``seed``).
+        dppo_cfg: A ``policies.dppo.DPPOConfig`` (default ``dppo_toy_config()``).
+
+    Returns:
+        base / tuned success dicts, env steps, updates, wall times.
+    """
+    from policies.dppo import DPPODecoder, train_dppo
+    from tacex_dsrl.dsrl import evaluate_base
+    from tacex_dsrl.ppo_train import PPORunConfig
+    from tacex_dsrl.types import ObservationSpec
+
+    run_dir = Path(run_dir)
+    _, bc = train_base_policy(run_dir / "base", dataclasses.replace(base_cfg, seed=seed))
+    dppo = DPPODecoder.from_vla(load_base_policy(run_dir / "base"), dppo_cfg or dppo_toy_config())
+    sampler, env, chunk = dppo.mean_decoder(), dppo_env(), STEERING.train.query_frequency
+
+    def measure() -> dict:
+        return evaluate_base(env, sampler, sampler, episodes, EVAL_SEED, chunk)  # the sampler has the noise shape
+
+    base = measure()
+    start = time.perf_counter()
+    run = PPORunConfig(total_env_steps=env_steps, query_frequency=chunk, seed=seed)
+    _, history = train_dppo(env, dppo, ObservationSpec(state_dim=3), run, queries_per_rollout)
+    return {
+        "seed": seed,
+        "base": base,
+        "tuned": measure(),
+        "env_steps": history[-1]["env_step"],
+        "updates": len(history),
+        "bc_wall_s": bc["wall_s"],
+        "dppo_wall_s": time.perf_counter() - start,
     }

@@ -370,25 +370,12 @@ def test_evaluation_runs_the_trained_chain_without_step_noise_and_the_saved_poli
     assert changed == (finetune_steps < cfg.num_steps)  # LeRobot's sampler runs the trained weights at every step
 
 
-# -- learning on the toy steering task (policies.toy) ----------------------------------------------
-class _ToyDPPO:
-    """The toy's frozen Diffusion (DDIM) base policy as a DPPO decoder: state[:2] -> observation.state, state[2:]
-    (the closed side) -> observation.environment_state, as ``toy.StateDiffusionDecoder.decode`` feeds it."""
+# -- learning on the toy (policies.toy) -------------------------------------------------------------
+def _toy_dppo(directory, cfg: DPPOConfig) -> DPPODecoder:
+    """The toy's frozen Diffusion (DDIM) base policy as a DPPO decoder."""
+    from policies import toy
 
-    def __init__(self, directory, cfg: DPPOConfig) -> None:
-        from policies import toy
-
-        base = toy.load_base_policy(directory)
-        self.base = base
-        self.dppo = DPPODecoder(base.policy, self.preprocess, base.postprocessor, base.preprocessor, cfg)
-
-    def preprocess(self, observation) -> dict[str, torch.Tensor]:
-        state = torch.as_tensor(np.asarray(observation["state"]), dtype=torch.float32)
-        state = state[None] if state.ndim == 1 else state
-        batch = self.base.preprocessor(
-            {"observation.state": state[:, :2], "observation.environment_state": state[:, 2:]}
-        )
-        return {k: v[:, None] for k, v in batch.items() if k.startswith("observation.")}
+    return DPPODecoder.from_vla(toy.load_base_policy(directory), cfg)
 
 
 @pytest.fixture(scope="module")
@@ -400,26 +387,92 @@ def toy_base(tmp_path_factory):
     return directory
 
 
-def _passage_choices(toy_dppo: _ToyDPPO, x0s: int, draws: int, seed: int = 0) -> torch.Tensor:
+def _held_draws(d: DPPODecoder, rows: int, cols: int, g: torch.Generator) -> torch.Tensor:
+    """Chain draws (rows * cols, K + 1, ...): x_0 and the frozen steps' draws shared by each row's cols."""
+    noise = d.sample_noise(rows * cols, g)
+    frozen = d.chain.cfg.num_steps - d.chain.cfg.finetune_steps  # noise[:, 1 : frozen + 1]: the frozen steps' draws
+    noise[:, : frozen + 1] = torch.randn(rows, frozen + 1, *noise.shape[2:], generator=g).repeat_interleave(cols, 0)
+    return noise
+
+
+def _passage_choices(d: DPPODecoder, x0s: int, draws: int, seed: int = 0) -> torch.Tensor:
     """Whether the first chunk from the start heads right, (x0s, draws): per draw of x_0 and the frozen steps'
     noise (rows), over the fine-tuned steps' draws (columns)."""
-    d = toy_dppo.dppo
-    g = torch.Generator().manual_seed(seed)
-    noise = d.sample_noise(x0s * draws, g)
-    frozen = d.chain.cfg.num_steps - d.chain.cfg.finetune_steps  # noise[:, 1 : frozen + 1]: the frozen steps' draws
-    noise[:, : frozen + 1] = torch.randn(x0s, frozen + 1, *noise.shape[2:], generator=g).repeat_interleave(draws, 0)
+    noise = _held_draws(d, x0s, draws, torch.Generator().manual_seed(seed))
     obs = {"state": np.tile(np.array([[0.0, -0.7, 1.0]], np.float32), (x0s * draws, 1))}
     return (d.sample(obs, noise)[2][:, :, 0].sum(1) > 0).float().view(x0s, draws)
 
 
-@pytest.mark.slow
-def test_on_the_toy_the_fine_tuned_steps_decide_the_passage_only_when_they_include_the_early_ones(toy_base):
-    # Why DPPO with the issue's defaults (the last 5 of 10 steps) cannot learn the toy: its success is which passage
-    # the first chunk takes, and that is decided by x_0 and the early (frozen) steps and their draws. The policy
-    # gradient only sees the outcome's dependence on the fine-tuned steps' draws: that share of the choice's variance.
-    def share(cfg: DPPOConfig) -> float:
-        right = _passage_choices(_ToyDPPO(toy_base, cfg), 200, 16)
-        return (right.var(1, unbiased=False).mean() / right.var(unbiased=False)).item()
+def _deadline_successes(d: DPPODecoder, rows: int, cols: int) -> np.ndarray:
+    """Success on ``toy.dppo_env`` (rows, cols): row r holds reset seed, x_0 and the frozen steps' draws of every
+    chunk fixed (a generator per row and chunk), column c draws the fine-tuned steps' noise."""
+    from policies import toy
 
-    late, every = share(DPPOConfig(finetune_steps=5)), share(DPPOConfig(finetune_steps=10))
-    assert late < 0.01 and every > 0.03, (late, every)  # measured: 0.000 and 0.070 (200 x 16 draws)
+    envs = [toy.dppo_env() for _ in range(rows * cols)]
+    obs = [e.reset(seed=toy.EVAL_SEED + i // cols)[0] for i, e in enumerate(envs)]
+    live, wins, chunk = list(range(rows * cols)), np.zeros(rows * cols), 0
+    while live:
+        noise = torch.cat(
+            [_held_draws(d, 1, cols, torch.Generator().manual_seed(1000 * r + chunk)) for r in range(rows)]
+        )[live]
+        actions = d.sample({"state": np.stack([obs[i]["state"] for i in live])}, noise)[2].numpy()
+        still = []
+        for j, i in enumerate(live):
+            for a in actions[j, : toy.STEERING.train.query_frequency]:
+                obs[i], _, term, trunc, info = envs[i].step(a)
+                if term or trunc:
+                    wins[i] = info["is_success"]
+                    break
+            else:
+                still.append(i)
+        live, chunk = still, chunk + 1
+    return wins.reshape(rows, cols)
+
+
+def _within_share(outcome: torch.Tensor | np.ndarray) -> float:
+    """The share of the outcome's variance within rows: what the fine-tuned steps' draws decide."""
+    x = torch.as_tensor(outcome, dtype=torch.float64)
+    return (x.var(1, unbiased=False).mean() / x.var(unbiased=False)).item()
+
+
+@pytest.mark.slow
+def test_on_the_toy_the_late_steps_decide_speed_but_not_the_passage(toy_base):
+    # Why DPPO learns on the deadline toy and not on the two-passage task DSRL steers: the policy gradient only
+    # sees the outcome's dependence on the fine-tuned steps' draws. The passage is decided by x_0 and the early
+    # (frozen) steps; whether the goal is reached in time depends on the late steps too.
+    late, every = DPPOConfig(finetune_steps=5), DPPOConfig(finetune_steps=10)
+    passage = {
+        c.finetune_steps: _within_share(_passage_choices(_toy_dppo(toy_base, c), 200, 16)) for c in [late, every]
+    }
+    assert passage[5] < 0.01 and passage[10] > 0.03, passage  # measured: 0.000 and 0.070 (200 x 16 draws)
+    wins = _deadline_successes(_toy_dppo(toy_base, late), 60, 8)
+    assert 0.15 <= wins.mean() <= 0.75, wins.mean()
+    assert _within_share(wins) > 0.2, _within_share(wins)  # measured: 0.35 (100 x 16 draws)
+
+
+def test_the_deadline_ends_a_late_episode_as_a_failure_and_a_timely_one_as_a_success():
+    from policies import toy
+
+    env = toy.dppo_env()
+    env.reset(seed=0)
+    results = [env.step(np.zeros(2)) for _ in range(toy.DPPO_DEADLINE)]
+    assert [r[2] for r in results] == [False] * (toy.DPPO_DEADLINE - 1) + [True]  # terminated, not truncated
+    assert not any(r[3] for r in results) and sum(r[1] for r in results) == 0 and not results[-1][4]["is_success"]
+    env.reset(seed=0)
+    env.p = toy.GOAL - np.array([0.0, toy.GOAL_RADIUS + 0.01])
+    _, reward, terminated, truncated, info = env.step(np.array([0.0, 1.0]))
+    assert (reward, terminated, truncated, info["is_success"]) == (1.0, True, False, True)
+
+
+@pytest.mark.slow
+@pytest.mark.usefixtures("one_torch_thread")
+def test_dppo_fine_tuning_raises_the_toy_base_policys_success(tmp_path):
+    """Measured (``python benchmarks/dppo_learning.py --seeds S``, 100 episodes, 30k env steps, 57 updates):
+    base 0.43 / 0.45 / 0.33, fine-tuned 0.82 / 0.71 / 0.74 for seeds 0 / 1 / 2 (paired +0.35 ± 0.05)."""
+    from policies import toy
+
+    r = toy.dppo_experiment(tmp_path, seed=0, episodes=100, env_steps=30_000)
+    base, tuned = r["base"]["success_rate"], r["tuned"]["success_rate"]
+    assert 0.15 <= base <= 0.75, r  # imperfect, and not hopeless
+    assert tuned >= base + 0.2, r
+    assert r["env_steps"] >= 30_000
