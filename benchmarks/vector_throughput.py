@@ -26,7 +26,7 @@ printed.
 
 Usage:
     MUJOCO_GL=egl python -m benchmarks.vector_throughput [--n 1,2,4] [--steps 300] [--warmup 200] [--repeats 2]
-        [--parts random,learner,dsrl] [--scene single] [--weights 1,1,0] [--threads 1]
+        [--parts random,learner,dsrl] [--scene single] [--weights 1,1,0] [--threads 1] [--spins 0,0.005]
 """
 
 from __future__ import annotations
@@ -51,7 +51,14 @@ def scene_env(scene: str, images: bool, episode_steps: int, seed: int, i: int):
 
 
 def measure(
-    n: int, weights: str | None, steps: int, warmup: int, scene: str = "single", episode_steps: int = 50, seed: int = 0
+    n: int,
+    weights: str | None,
+    steps: int,
+    warmup: int,
+    scene: str = "single",
+    episode_steps: int = 50,
+    seed: int = 0,
+    spin: float | None = None,
 ) -> dict:
     """Env steps per second of ``steps`` timed steps with ``n`` envs (the camera on).
 
@@ -63,6 +70,7 @@ def measure(
         scene: ``single`` or ``multi``.
         episode_steps: Episode length.
         seed: Seed.
+        spin: The pool workers' ``spin`` (None: ``EnvPool``'s default).
 
     Returns:
         ``{"n", "env_steps_per_s", "updates_per_s", "seconds"}``.
@@ -76,7 +84,7 @@ def measure(
     cfg = cpu_learner_config()
     train = dataclasses.replace(cfg.train, warmup_steps=warmup)
     make = functools.partial(scene_env, scene, True, episode_steps, seed)
-    env = make(0) if n == 1 else EnvPool(make, n)
+    env = make(0) if n == 1 else EnvPool(make, n, **({} if spin is None else {"spin": spin}))
     try:
         variant = as_variant(weights or "random")  # what the run stores and reads, as explore_run has it
         spec = spec_of(env.observation_space, modalities(variant))
@@ -100,6 +108,7 @@ def measure(
         env.close()
     return {
         "n": n,
+        "spin": spin,
         "env_steps_per_s": (counters.env_step - steps0) / seconds,
         "updates_per_s": (counters.updates - updates0) / seconds,
         "seconds": seconds,
@@ -121,18 +130,21 @@ def _rounds(collector, until: int) -> None:
 
 def compare(n_values: list[int], weights: str | None, args: argparse.Namespace) -> list[dict]:
     """Median figures per N, the N values alternating within each repeat."""
-    runs: dict[int, list[dict]] = {n: [] for n in n_values}
+    spins = [float(x) for x in args.spins.split(",")] if args.spins else [None]
+    cases = [(n, None) if n == 1 else (n, spin) for n in n_values for spin in ([None] if n == 1 else spins)]
+    runs: dict[tuple, list[dict]] = {case: [] for case in cases}
     warmup = args.warmup if weights else 0
     for r in range(args.repeats):
-        for n in n_values:
-            runs[n].append(measure(n, weights, args.steps, warmup, args.scene, args.episode_steps, seed=r))
+        for n, spin in cases:
+            runs[n, spin].append(measure(n, weights, args.steps, warmup, args.scene, args.episode_steps, r, spin))
     return [
         {
             "n": n,
-            "env_steps_per_s": statistics.median(m["env_steps_per_s"] for m in runs[n]),
-            "updates_per_s": statistics.median(m["updates_per_s"] for m in runs[n]),
+            "spin": spin,
+            "env_steps_per_s": statistics.median(m["env_steps_per_s"] for m in runs[n, spin]),
+            "updates_per_s": statistics.median(m["updates_per_s"] for m in runs[n, spin]),
         }
-        for n in n_values
+        for n, spin in cases
     ]
 
 
@@ -143,7 +155,8 @@ def print_rows(title: str, rows: list[dict], goal: str) -> None:
     for row in rows:
         updates = f", {row['updates_per_s']:.1f} updates/s" if row.get("updates_per_s") else ""
         ratio = row["env_steps_per_s"] / base
-        print(f"  N={row['n']}: {row['env_steps_per_s']:.1f} env steps/s{updates} ({ratio:.2f}x N=1)")
+        spin = f", spin {row['spin'] * 1e3:g} ms" if row.get("spin") is not None else ""
+        print(f"  N={row['n']}{spin}: {row['env_steps_per_s']:.1f} env steps/s{updates} ({ratio:.2f}x N=1)")
     print(f"  goal: {goal}")
 
 
@@ -182,6 +195,12 @@ def main() -> None:
     parser.add_argument("--episode-steps", type=int, default=50, help="episode length (default: 50)")
     parser.add_argument("--weights", default="1,1,0", help="the learner part's variant (default: 1,1,0)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads of the main process (default: 1)")
+    parser.add_argument(
+        "--spins",
+        default="",
+        help="comma list of the pool workers' spin in seconds, each measured for every N > 1 (e.g. 0,0.005: "
+        "blocking workers beside the default; default: the pool's default only)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     n_values = [int(n) for n in args.n.split(",")]

@@ -19,14 +19,25 @@ worker that raises is reported as ``RuntimeError("env worker i failed: ...")``
 (a ``UserError`` stays a ``UserError``, so the CLI still prints one sentence),
 and a worker that dies is reported as such instead of hanging the caller.
 
+A worker whose last command came quickly waits for the next one by polling
+its pipe for up to ``spin`` seconds (yielding the CPU between polls) before it
+blocks: in lockstep stepping the parent answers within a millisecond, and on
+this project's 2-core VMs a worker that blocked in between lost that much again
+waking up (random actions on explore/single, N = 2: 285 -> 355 env steps/s
+from the pool alone, 1.36x -> 1.78x N = 1 in ``benchmarks/vector_throughput.py``).
+A worker whose last wait outlasted ``spin`` (the parent was busy, e.g. with
+learner updates) blocks at once, so it never takes CPU from the parent's work.
+
 This module never imports ``tasks``; callers pass the env factory in.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import pickle
 import signal
+import time
 import traceback
 import weakref
 from collections.abc import Callable, Sequence
@@ -36,6 +47,7 @@ from typing import Any
 from tacex_dsrl.errors import UserError
 
 CONTEXTS = ("forkserver", "spawn")
+SPIN_S = 0.005  # default longest poll before a worker blocks (see the module docstring)
 _CLOSE_TIMEOUT = 5.0  # seconds a worker gets to close its env before it is terminated
 
 
@@ -67,10 +79,18 @@ def _failure(err: BaseException) -> tuple[str, str, str]:
     return type(err).__name__, str(err) or type(err).__name__, traceback.format_exc()
 
 
-def _worker(index: int, make_env: Callable[[int], Any], conn: Connection) -> None:
+def _await_command(conn: Connection, spin: float) -> None:
+    """Polls ``conn`` for up to ``spin`` seconds, yielding the CPU between polls; returns early when it is ready."""
+    end = time.perf_counter() + spin
+    while not conn.poll(0) and time.perf_counter() < end:
+        os.sched_yield()
+
+
+def _worker(index: int, make_env: Callable[[int], Any], conn: Connection, spin: float = 0.0) -> None:
     """Builds env ``index`` and serves the parent's commands until "close" or the pipe closes."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     env = None
+    waited = 0.0  # seconds the last command took to come
     try:
         try:
             env = make_env(index)
@@ -80,7 +100,11 @@ def _worker(index: int, make_env: Callable[[int], Any], conn: Connection) -> Non
             return
         while True:
             try:
+                start = time.perf_counter()
+                if waited < spin:
+                    _await_command(conn, spin)
                 command, payload = conn.recv()
+                waited = time.perf_counter() - start
             except (EOFError, OSError):  # the parent is gone
                 return
             if command == "close":
@@ -125,6 +149,7 @@ class EnvPool:
         n: Number of envs (workers).
         context: Multiprocessing start method, ``"forkserver"`` (default) or ``"spawn"``.
         timeout: Seconds to wait for a worker's answer before raising (None: wait as long as it lives).
+        spin: Longest poll of a worker for its next command before it blocks, seconds (0: always block).
 
     Attributes:
         n: Number of envs.
@@ -138,10 +163,18 @@ class EnvPool:
     """
 
     def __init__(
-        self, make_env: Callable[[int], Any], n: int, *, context: str = "forkserver", timeout: float | None = None
+        self,
+        make_env: Callable[[int], Any],
+        n: int,
+        *,
+        context: str = "forkserver",
+        timeout: float | None = None,
+        spin: float = SPIN_S,
     ) -> None:
         if not isinstance(n, int) or n < 1:
             raise UserError(f"the number of envs must be an integer >= 1, got {n!r}")
+        if not spin >= 0:
+            raise UserError(f"the workers' spin must be >= 0 seconds, got {spin!r}")
         if context not in CONTEXTS:
             raise UserError(f"unknown multiprocessing start method {context!r}; accepted: {', '.join(CONTEXTS)}")
         try:
@@ -161,7 +194,7 @@ class EnvPool:
         try:
             for i in range(n):
                 parent, child = ctx.Pipe()
-                proc = ctx.Process(target=_worker, args=(i, make_env, child), daemon=True, name=f"env-worker-{i}")
+                proc = ctx.Process(target=_worker, args=(i, make_env, child, spin), daemon=True, name=f"env-worker-{i}")
                 proc.start()
                 child.close()
                 self._conns.append(parent)

@@ -178,6 +178,8 @@ def test_bad_arguments_are_refused(pool):
         EnvPool(explore_env, 0)
     with pytest.raises(UserError, match="start method"):
         EnvPool(explore_env, 1, context="fork")
+    with pytest.raises(UserError, match="spin must be >= 0"):
+        EnvPool(explore_env, 1, spin=-0.001)
     with pytest.raises(TypeError, match="module-level function or a functools.partial"):
         EnvPool(lambda i: explore_env(i), 1)
 
@@ -191,6 +193,43 @@ def test_an_env_view_is_one_env_of_the_pool(pool):
         assert same(got[0], want[0]) and got[1:4] == want[1:4]
     finally:
         fresh.close()
+
+
+def worker_cpu_seconds(env) -> float:
+    return time.process_time()
+
+
+def test_a_worker_polls_only_while_its_parent_answers_quickly():
+    # Lockstep stepping: a worker polls for its next command (spin) instead of blocking. A parent that is slow
+    # between commands (learner updates) must not have its CPU taken: after one long wait the worker blocks at once.
+    spin, pause, commands = 0.1, 0.25, 6
+    with EnvPool(explore_env, 1, spin=spin) as p:
+        p.reset([0])
+        p.apply(worker_cpu_seconds)  # the first waits: the worker polls once (its last wait was short)
+        start = p.apply(worker_cpu_seconds)[0]
+        for _ in range(commands):
+            time.sleep(pause)
+            p.step([np.zeros(4, np.float32)])
+        slow = p.apply(worker_cpu_seconds)[0] - start
+        start = p.apply(worker_cpu_seconds)[0]
+        for _ in range(commands):
+            p.step([np.zeros(4, np.float32)])
+        fast = p.apply(worker_cpu_seconds)[0] - start
+    # Polling through every slow wait would cost ~commands * spin = 0.6 s of worker CPU; one poll costs <= spin.
+    assert slow < spin + 0.1, slow
+    assert fast < 0.5, fast  # fast commands: the worker's own steps, no long polls
+
+
+def test_spin_does_not_change_what_the_pool_returns():
+    results = []
+    for spin in (0.0, 0.005):
+        with EnvPool(explore_env, 2, spin=spin) as p:
+            rng, got = np.random.default_rng(3), [p.reset([5, 6])]
+            got += [p.step(actions(rng, 2)) for _ in range(EPISODE)]
+            results.append(got)
+    for a, b in zip(*results):
+        for x, y in zip(a, b):
+            assert same(x[0], y[0])
 
 
 def test_worker_exception_is_a_runtime_error_and_the_pool_goes_on():
