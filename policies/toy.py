@@ -460,8 +460,8 @@ def steering_experiment(
 
 
 # DPPO's toy: the open world with a deadline. The base policy needs 32 +- 2 steps to the goal (seeds 0 and 1, 200
-# episodes each), so 31 leaves it about 40 % success, and a faster policy can do far better (the shortest way
-# round the block takes about 25 steps).
+# episodes each), so 31 leaves it about 40 % success, and a faster policy can do far better (by geometry, the way
+# round the block's corner at full diagonal speed is about 25 steps).
 DPPO_DEADLINE = 31
 
 
