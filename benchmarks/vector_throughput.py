@@ -41,6 +41,8 @@ import time
 import numpy as np
 import torch
 
+from tacex_dsrl.vector import SPIN_S
+
 
 def scene_env(scene: str, images: bool, episode_steps: int, seed: int, i: int):
     """Env i of a measurement (module-level: the pool's workers unpickle it)."""
@@ -58,7 +60,7 @@ def measure(
     scene: str = "single",
     episode_steps: int = 50,
     seed: int = 0,
-    spin: float | None = None,
+    spin: float = SPIN_S,
 ) -> dict:
     """Env steps per second of ``steps`` timed steps with ``n`` envs (the camera on).
 
@@ -70,7 +72,7 @@ def measure(
         scene: ``single`` or ``multi``.
         episode_steps: Episode length.
         seed: Seed.
-        spin: The pool workers' ``spin`` (None: ``EnvPool``'s default).
+        spin: The pool workers' ``spin`` (N > 1).
 
     Returns:
         ``{"n", "env_steps_per_s", "updates_per_s", "seconds"}``.
@@ -84,7 +86,7 @@ def measure(
     cfg = cpu_learner_config()
     train = dataclasses.replace(cfg.train, warmup_steps=warmup)
     make = functools.partial(scene_env, scene, True, episode_steps, seed)
-    env = make(0) if n == 1 else EnvPool(make, n, **({} if spin is None else {"spin": spin}))
+    env = make(0) if n == 1 else EnvPool(make, n, spin=spin)
     try:
         variant = as_variant(weights or "random")  # what the run stores and reads, as explore_run has it
         spec = spec_of(env.observation_space, modalities(variant))
@@ -130,8 +132,8 @@ def _rounds(collector, until: int) -> None:
 
 def compare(n_values: list[int], weights: str | None, args: argparse.Namespace) -> list[dict]:
     """Median figures per N, the N values alternating within each repeat."""
-    spins = [float(x) for x in args.spins.split(",")] if args.spins else [None]
-    cases = [(n, None) if n == 1 else (n, spin) for n in n_values for spin in ([None] if n == 1 else spins)]
+    spins = [float(x) for x in args.spins.split(",")] if args.spins else [SPIN_S]
+    cases = [(n, spin) for n in n_values for spin in ([SPIN_S] if n == 1 else spins)]
     runs: dict[tuple, list[dict]] = {case: [] for case in cases}
     warmup = args.warmup if weights else 0
     for r in range(args.repeats):
@@ -155,7 +157,7 @@ def print_rows(title: str, rows: list[dict], goal: str) -> None:
     for row in rows:
         updates = f", {row['updates_per_s']:.1f} updates/s" if row.get("updates_per_s") else ""
         ratio = row["env_steps_per_s"] / base
-        spin = f", spin {row['spin'] * 1e3:g} ms" if row.get("spin") is not None else ""
+        spin = f", spin {row['spin'] * 1e3:g} ms" if row["n"] > 1 else ""
         print(f"  N={row['n']}{spin}: {row['env_steps_per_s']:.1f} env steps/s{updates} ({ratio:.2f}x N=1)")
     print(f"  goal: {goal}")
 

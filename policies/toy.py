@@ -41,10 +41,12 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from policies.dppo import DPPOConfig, DPPODecoder, train_dppo
 from policies.dsrl import DSRLSAC
 from tacex_dsrl.config import LearnerConfig, SACConfig, TrainConfig
-from tacex_dsrl.dsrl import DSRLConfig, train_dsrl
+from tacex_dsrl.dsrl import DSRLConfig, evaluate_base, train_dsrl
 from tacex_dsrl.learner import SACLearner
+from tacex_dsrl.ppo_train import PPORunConfig
 from tacex_dsrl.types import Batch, ObservationSpec
 
 START = np.array([0.0, -0.7])
@@ -470,12 +472,10 @@ def dppo_env() -> TwoPassageEnv:
     return TwoPassageEnv(open_world=True, deadline=DPPO_DEADLINE)
 
 
-def dppo_toy_config(**overrides: Any) -> Any:
+def dppo_toy_config(**overrides: Any) -> DPPOConfig:
     """DPPO sized for the toy on a CPU (as ``STEERING`` is for SAC): the issue's chain (10 steps, the last 5
     fine-tuned, sigma 0.1, the U-Net's output projection), with a larger actor learning rate and ratio clip
     than the π0 settings (1e-3 and 0.05 against 5e-5 and 1e-2) and a small value MLP."""
-    from policies.dppo import DPPOConfig
-
     return DPPOConfig(**{"actor_lr": 1e-3, "clip": 0.05, "hidden": (64, 64), **overrides})
 
 
@@ -486,7 +486,7 @@ def dppo_experiment(
     env_steps: int = 30_000,
     queries_per_rollout: int = 64,
     base_cfg: BasePolicyConfig = BasePolicyConfig(),
-    dppo_cfg: Any = None,
+    dppo_cfg: DPPOConfig | None = None,
 ) -> dict:
     """Trains the base policy, measures it, fine-tunes it with DPPO on ``dppo_env``, measures it again.
 
@@ -501,16 +501,11 @@ def dppo_experiment(
         env_steps: DPPO training budget in env steps.
         queries_per_rollout: Chunk transitions per DPPO update.
         base_cfg: Base policy sizes and budget (its seed is replaced by ``seed``).
-        dppo_cfg: A ``policies.dppo.DPPOConfig`` (default ``dppo_toy_config()``).
+        dppo_cfg: DPPO settings (default ``dppo_toy_config()``).
 
     Returns:
         base / tuned success dicts, env steps, updates, wall times.
     """
-    from policies.dppo import DPPODecoder, train_dppo
-    from tacex_dsrl.dsrl import evaluate_base
-    from tacex_dsrl.ppo_train import PPORunConfig
-    from tacex_dsrl.types import ObservationSpec
-
     run_dir = Path(run_dir)
     _, bc = train_base_policy(run_dir / "base", dataclasses.replace(base_cfg, seed=seed))
     dppo = DPPODecoder.from_vla(load_base_policy(run_dir / "base"), dppo_cfg or dppo_toy_config())

@@ -23,8 +23,8 @@ A worker whose last command came quickly waits for the next one by polling
 its pipe for up to ``spin`` seconds (yielding the CPU between polls) before it
 blocks: in lockstep stepping the parent answers within a millisecond, and on
 this project's 2-core VMs a worker that blocked in between lost that much again
-waking up (random actions on explore/single, N = 2: 285 -> 355 env steps/s
-from the pool alone, 1.36x -> 1.78x N = 1 in ``benchmarks/vector_throughput.py``).
+waking up (random actions on explore/single, N = 2: 1.31x -> 1.87x N = 1 in
+``benchmarks/vector_throughput.py --spins 0,0.005``).
 A worker whose last wait outlasted ``spin`` (the parent was busy, e.g. with
 learner updates) blocks at once, so it never takes CPU from the parent's work.
 
