@@ -34,13 +34,13 @@ from tacex_dsrl import metrics
 from tacex_dsrl.config import DynamicsConfig, EncoderConfig, LearnerConfig, SACConfig, TrainConfig, to_dict
 from tacex_dsrl.errors import UserError
 from tacex_dsrl.exploration import contact_diagnostics, evaluate_policy, make_buffer, run_exploration, spec_of
-from tacex_dsrl.offline import FrozenBuffer, relabel, train_offline
+from tacex_dsrl.offline import FrozenBuffer, OfflineLog, relabel, train_offline
 from tacex_dsrl.replay import ReplayBuffer
 from tacex_dsrl.vector import MAX_ENVS, EnvPool, EnvView
 from tacex_dsrl.weights import ModalityWeights, parse_weights
 
 if TYPE_CHECKING:
-    from tacex_dsrl.learner import DrQLearner, MaxInfoSACLearner
+    from tacex_dsrl.learner import DrQLearner, MaxInfoSACLearner, SACLearner
 
 WEIGHT_VARIANTS = ("0,1,0", "1,1,0", "1,0,0", "0,0,1", "0,1,1", "1,1,1")  # paper's (w_v, w_iota, w_z)
 
@@ -456,23 +456,11 @@ def offline_run(eval_env, reward_fn: Callable, scene: str, seed: int, cfg: Exper
     Raises:
         FileNotFoundError: ``out`` holds no buffer.
     """
-    from tacex_dsrl.learner import SACLearner
-
     path = Path(out) / "buffer.safetensors"
     if not path.exists():
         raise FileNotFoundError(f"no exploration buffer at {path}; run `tacex-dsrl explore` for it first")
-    torch.manual_seed(seed)
     frozen = FrozenBuffer(relabel(ReplayBuffer.load(path), reward_fn))
-    spec = dataclasses.replace(frozen.spec, image_shape=None)
-    learner = SACLearner(spec, frozen.action_dim, cfg.learner)
-    log = train_offline(
-        learner,
-        frozen,
-        cfg.offline_updates,
-        cfg.learner.train.batch_size,
-        lambda lrn: evaluate_policy(eval_env, lrn, cfg.eval_episodes, seed=10_000 + seed),
-        cfg.eval_every,
-    )
+    _, log = train_offline_sac(frozen, eval_env, seed, cfg)
     result = {
         "scene": scene,
         "seed": seed,
@@ -485,6 +473,36 @@ def offline_run(eval_env, reward_fn: Callable, scene: str, seed: int, cfg: Exper
     }
     (Path(out) / "offline.json").write_text(json.dumps(result, indent=1))
     return result
+
+
+def train_offline_sac(
+    frozen: FrozenBuffer, eval_env, seed: int, cfg: ExperimentConfig
+) -> tuple[SACLearner, OfflineLog]:
+    """The offline phase of `offline_run` on a relabelled, frozen buffer: SAC on state + tactile.
+
+    Args:
+        frozen: The relabelled buffer.
+        eval_env: The scene's env without images, for the evaluation episodes only.
+        seed: Torch seed; evaluation episodes reset with ``10_000 + seed`` onwards.
+        cfg: Experiment sizes (``offline_updates``, ``eval_every``, ``eval_episodes``, the learner).
+
+    Returns:
+        (the trained learner, its OfflineLog).
+    """
+    from tacex_dsrl.learner import SACLearner
+
+    torch.manual_seed(seed)
+    spec = dataclasses.replace(frozen.spec, image_shape=None)
+    learner = SACLearner(spec, frozen.action_dim, cfg.learner)
+    log = train_offline(
+        learner,
+        frozen,
+        cfg.offline_updates,
+        cfg.learner.train.batch_size,
+        lambda lrn: evaluate_policy(eval_env, lrn, cfg.eval_episodes, seed=10_000 + seed),
+        cfg.eval_every,
+    )
+    return learner, log
 
 
 SUMMARY_KEYS = (
@@ -513,7 +531,9 @@ def summarize(root: Path, cfg: ExperimentConfig) -> dict:
 
     Also the paired per-seed differences of (0,1,0)'s pad-contact frequency
     against random and against each variant without tactile weight, per
-    modality the mean ``sigma_contact`` / ``sigma_free`` of the learners, and,
+    modality the mean ``sigma_contact`` / ``sigma_free`` of the learners, the
+    paired per-seed differences of (1,1,0) minus (0,1,0) in 2^H (`DIVERSITY_KEYS`,
+    the multi-scene goal: ``summary["scenes"][scene]["paired_diversity"]``), and,
     for runs whose explore.json has ``safety``, the force figures as the row's
     ``safety`` (`safety_row`: ``summary["scenes"][scene]["variants"][variant]["safety"]["peak_force_mean"]``).
 
@@ -525,12 +545,14 @@ def summarize(root: Path, cfg: ExperimentConfig) -> dict:
     for scene in cfg.scenes:
         rows: dict[str, dict[str, Any]] = {}
         per_seed: dict[str, dict[int, Any]] = {}  # variant -> seed -> pad-contact frequency (from JSON)
+        seed_runs: dict[str, dict[int, dict]] = {}  # variant -> seed -> the run's JSON
         for variant in cfg.variants:
             runs = {s: _read_run(run_dir(root, scene, variant, s)) for s in cfg.seeds}
             runs = {s: r for s, r in runs.items() if r}
             if not runs:
                 continue
             per_seed[variant] = {s: r.get("pad_contact_frequency") for s, r in runs.items()}
+            seed_runs[variant] = runs
             vals = list(runs.values())
             row: dict[str, Any] = {
                 key: metrics.mean_stderr([r[key] for r in vals if key in r])
@@ -547,7 +569,11 @@ def summarize(root: Path, cfg: ExperimentConfig) -> dict:
             if safety:
                 row["safety"] = safety
             rows[variant] = row
-        summary["scenes"][scene] = {"variants": rows, "paired": _paired(per_seed)}
+        summary["scenes"][scene] = {
+            "variants": rows,
+            "paired": _paired(per_seed),
+            "paired_diversity": _paired_diversity(seed_runs),
+        }
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     (root / "summary.json").write_text(json.dumps(summary, indent=1))
@@ -615,6 +641,27 @@ def _paired(per_seed: dict[str, dict[int, float]]) -> dict:
     return out
 
 
+DIVERSITY_KEYS = {"effective_objects_contact": "2^H pad contacts", "effective_objects": "2^H grasps"}
+
+
+def _paired_diversity(seed_runs: dict[str, dict[int, dict]], a: str = "1,1,0", b: str = "0,1,0") -> dict:
+    """``a`` minus ``b`` in each of `DIVERSITY_KEYS`, per seed both ran: per-seed values and mean ± s.e."""
+    out = {}
+    for key in DIVERSITY_KEYS:
+        runs_a, runs_b = seed_runs.get(a, {}), seed_runs.get(b, {})
+        seeds = sorted(s for s in set(runs_a) & set(runs_b) if key in runs_a[s] and key in runs_b[s])
+        if seeds:
+            diffs = [runs_a[s][key] - runs_b[s][key] for s in seeds]
+            out[key] = {
+                "minuend": a,
+                "subtrahend": b,
+                "seeds": seeds,
+                "per_seed": [[runs_a[s][key], runs_b[s][key]] for s in seeds],
+                "difference": metrics.mean_stderr(diffs),
+            }
+    return out
+
+
 def _read_run(path: Path) -> dict:
     result = {}
     for name in ("explore.json", "offline.json"):
@@ -667,6 +714,21 @@ def format_table(summary: dict) -> str:
                 lines.append(
                     f"| {variant} | {p['seeds']} | {p['difference'][0]:+.3f} ± {p['difference'][1]:.3f} | {ratio} |"
                 )
+        diversity = block.get("paired_diversity") or {}
+        if diversity:
+            first = next(iter(diversity.values()))
+            a, b = first["minuend"], first["subtrahend"]
+            lines += [
+                "",
+                f"Paired per-seed difference of ({a}) minus ({b}) in 2^H:",
+                "",
+                f"| metric | seeds | per seed ({a} / {b}) | difference (mean ± s.e.) |",
+                "|---|---|---|---|",
+            ]
+            for key, d in diversity.items():
+                pairs = ", ".join(f"{x:.2f} / {y:.2f}" for x, y in d["per_seed"])
+                diff = f"{d['difference'][0]:+.3f} ± {d['difference'][1]:.3f}"
+                lines.append(f"| {DIVERSITY_KEYS[key]} | {d['seeds']} | {pairs} | {diff} |")
         lines.append("")
     return "\n".join(lines)
 

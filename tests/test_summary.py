@@ -106,3 +106,32 @@ def test_the_exploration_summary_gives_each_row_its_force_figures_over_seeds(tmp
     assert "episode peak force (N)" in header and "violations / interventions per 1k steps" in header
     assert line["0,1,0"].endswith("| 11.00 ± 3.00 (max 30.0) | 66.7 ± 33.3 / 58.3 ± 25.0 at 10 N |")
     assert line["drq"].endswith("| – | – |") and header.count("|") == line["drq"].count("|")
+
+
+def test_the_exploration_summary_pairs_the_2h_of_110_against_010_by_seed(tmp_path):
+    import dataclasses
+    import json
+    import math
+
+    from tacex_dsrl import explore_experiment as ex
+
+    values = {("0,1,0", 0): (2.0, 1.5), ("0,1,0", 1): (1.0, 1.0), ("0,1,0", 2): (3.0, 1.0), ("1,1,0", 0): (1.5, 1.0)}
+    values[("1,1,0", 1)] = (3.0, 2.0)  # seed 2 of (1,1,0) has not run: only seeds 0 and 1 pair
+    for (variant, seed), (contact, grasps) in values.items():
+        write_run(tmp_path, variant, seed, None)
+        path = ex.run_dir(tmp_path, "single", variant, seed) / "explore.json"
+        run = json.loads(path.read_text())
+        path.write_text(json.dumps({**run, "effective_objects_contact": contact, "effective_objects": grasps}))
+    cfg = ex.ExperimentConfig(scenes=("single",), variants=("0,1,0", "1,1,0"), seeds=(0, 1, 2))
+    block = ex.summarize(tmp_path, cfg)["scenes"]["single"]["paired_diversity"]
+    contact = block["effective_objects_contact"]
+    assert contact["seeds"] == [0, 1] and contact["per_seed"] == [[1.5, 2.0], [3.0, 1.0]]
+    # differences -0.5 and +2.0: mean 0.75, s.e. = sample std / sqrt 2 = 1.25
+    assert contact["difference"] == pytest.approx([0.75, math.sqrt(2 * 1.25**2) / math.sqrt(2)])
+    assert block["effective_objects"]["difference"] == pytest.approx([0.25, 0.75])
+    table = (tmp_path / "single_table.md").read_text()
+    assert "| 2^H pad contacts | [0, 1] | 1.50 / 2.00, 3.00 / 1.00 | +0.750 ± 1.250 |" in table
+    write_run(tmp_path / "alone", "0,1,0", 0, None)  # no (1,1,0): no diversity section
+    alone = ex.summarize(tmp_path / "alone", dataclasses.replace(cfg, seeds=(0,)))
+    assert alone["scenes"]["single"]["paired_diversity"] == {}
+    assert "in 2^H" not in (tmp_path / "alone" / "single_table.md").read_text()
