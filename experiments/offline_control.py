@@ -74,6 +74,17 @@ def behaviour_readout(env: ExploreEnv, learner, seed: int) -> dict:
     return {"hand_min_z": float(np.mean(low)), "grip_closed": float(np.mean(closed)), "cube_max_rise": max(rise)}
 
 
+def scripted_return(env: ExploreEnv, seed: int, episodes: int) -> float:
+    """Mean task return of the noise-free scripted grasp on the evaluation episodes' resets: what a lift scores."""
+    script, total = ScriptedGrasp(env), 0.0
+    for i in range(episodes):
+        obs, _ = env.reset(seed=10_000 + seed + i)  # evaluate_policy's reset seeds
+        for t in range(env.max_episode_steps):
+            obs, reward, *_ = env.step(script(obs, episode_start=t == 0))
+            total += reward
+    return total / episodes
+
+
 def lifts_in_data(rewards: np.ndarray, starts: np.ndarray) -> int:
     """Episodes of the buffer with any positive relabelled reward."""
     episode = np.cumsum(starts.astype(bool)) - 1
@@ -105,6 +116,7 @@ def run_arm(share: float, seed: int, budgets: list[int], args, out: Path) -> lis
         "episodes_with_lift": lifts_in_data(rewards, log.episode_starts),
         "episodes": int(log.episode_starts.sum()),
         "collect_seconds": collect_s,
+        "scripted_policy_return": scripted_return(eval_env, seed, base.eval_episodes),
     }
     frozen = FrozenBuffer(relabelled)
     rows = []
@@ -131,9 +143,9 @@ def run_arm(share: float, seed: int, budgets: list[int], args, out: Path) -> lis
 
 
 TABLE_HEADER = (
-    "| scripted share | seed | lifts in data (episodes) | relabelled reward sum | updates | offline return "
-    "(final 10 evals) | best eval | alpha | hand lowest z (m) | grip closed | cube rise (m) |\n"
-    "|---|---|---|---|---|---|---|---|---|---|---|\n"
+    "| scripted share | seed | episodes with lift reward | relabelled reward sum | scripted policy's return | updates "
+    "| offline return (final 10 evals) | best eval | alpha | hand lowest z (m) | grip closed | cube rise (m) |\n"
+    "|---|---|---|---|---|---|---|---|---|---|---|---|\n"
 )
 
 
@@ -141,7 +153,8 @@ def table(rows: list[dict]) -> str:
     """The rows as Markdown."""
     body = "".join(
         f"| {r['share']:.2f} | {r['seed']} | {r['episodes_with_lift']} / {r['episodes']} | "
-        f"{r['relabelled_reward_sum']:.1f} | {r['updates']} | {r['final_return']:.3f} | {r['best_eval_return']:.3f} | "
+        f"{r['relabelled_reward_sum']:.1f} | {r['scripted_policy_return']:.1f} | {r['updates']} | "
+        f"{r['final_return']:.3f} | {r['best_eval_return']:.3f} | "
         f"{r['alpha']:.3f} | {r['hand_min_z']:.3f} | {r['grip_closed']:.2f} | {r['cube_max_rise']:.3f} |\n"
         for r in rows
     )
