@@ -57,6 +57,19 @@ def mixed_behaviour(env: ExploreEnv, share: float, noise: float, rng: np.random.
     return act
 
 
+def mean_q(learner, frozen: FrozenBuffer, n: int = 2048) -> float:
+    """Mean of min(Q1, Q2) over ``n`` buffer transitions (s, a).
+
+    Above (r_max + alpha * 4 ln 2) / (1 - gamma) the critic has diverged: rewards are at most 1, and no policy on
+    the action box [-1, 1]^4 has more entropy than the uniform one (4 ln 2).
+    """
+    from tacex_dsrl.networks import concat_features
+
+    batch = frozen.sample(n, learner.device)
+    with torch.no_grad():
+        return float(torch.min(*learner.critic(concat_features(learner.encoder(batch.obs)), batch.actions)).mean())
+
+
 def behaviour_readout(env: ExploreEnv, learner, seed: int) -> dict:
     """What the deterministic policy does in `ROLLOUTS` episodes: lowest hand z, grip-closed share, cube rise."""
     low, closed, rise = [], [], []
@@ -132,6 +145,7 @@ def run_arm(share: float, seed: int, budgets: list[int], args, out: Path) -> lis
                 "best_eval_return": max(off.eval_returns),
                 "offline_seconds": off.seconds,
                 "alpha": learner.alpha.item(),
+                "q_data_mean": mean_q(learner, frozen),
                 **behaviour_readout(eval_env, learner, seed),
             }
         )
@@ -144,8 +158,8 @@ def run_arm(share: float, seed: int, budgets: list[int], args, out: Path) -> lis
 
 TABLE_HEADER = (
     "| scripted share | seed | episodes with lift reward | relabelled reward sum | scripted policy's return | updates "
-    "| offline return (final 10 evals) | best eval | alpha | hand lowest z (m) | grip closed | cube rise (m) |\n"
-    "|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+    "| offline return (final 10 evals) | best eval | alpha | mean Q on the data | hand lowest z (m) | grip closed "
+    "| cube rise (m) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
 )
 
 
@@ -155,7 +169,8 @@ def table(rows: list[dict]) -> str:
         f"| {r['share']:.2f} | {r['seed']} | {r['episodes_with_lift']} / {r['episodes']} | "
         f"{r['relabelled_reward_sum']:.1f} | {r['scripted_policy_return']:.1f} | {r['updates']} | "
         f"{r['final_return']:.3f} | {r['best_eval_return']:.3f} | "
-        f"{r['alpha']:.3f} | {r['hand_min_z']:.3f} | {r['grip_closed']:.2f} | {r['cube_max_rise']:.3f} |\n"
+        f"{r['alpha']:.3f} | {r.get('q_data_mean', float('nan')):.1f} | {r['hand_min_z']:.3f} | "
+        f"{r['grip_closed']:.2f} | {r['cube_max_rise']:.3f} |\n"
         for r in rows
     )
     return TABLE_HEADER + body
