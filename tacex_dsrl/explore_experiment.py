@@ -645,10 +645,15 @@ DIVERSITY_KEYS = {"effective_objects_contact": "2^H pad contacts", "effective_ob
 
 
 def _paired_diversity(seed_runs: dict[str, dict[int, dict]], a: str = "1,1,0", b: str = "0,1,0") -> dict:
-    """``a`` minus ``b`` in each of `DIVERSITY_KEYS`, per seed both ran: per-seed values and mean ± s.e."""
-    out = {}
+    """``a`` minus ``b`` in each of `DIVERSITY_KEYS`, per seed both ran: per-seed values and mean ± s.e.
+
+    Empty in a one-object scene (every run's ``objects`` lists one), where 2^H is 1 by definition.
+    """
+    out: dict = {}
+    runs_a, runs_b = seed_runs.get(a, {}), seed_runs.get(b, {})
+    if all(len(r.get("objects", ())) == 1 for r in (*runs_a.values(), *runs_b.values())):
+        return out
     for key in DIVERSITY_KEYS:
-        runs_a, runs_b = seed_runs.get(a, {}), seed_runs.get(b, {})
         seeds = sorted(s for s in set(runs_a) & set(runs_b) if key in runs_a[s] and key in runs_b[s])
         if seeds:
             diffs = [runs_a[s][key] - runs_b[s][key] for s in seeds]

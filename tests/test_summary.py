@@ -131,6 +131,12 @@ def test_the_exploration_summary_pairs_the_2h_of_110_against_010_by_seed(tmp_pat
     assert block["effective_objects"]["difference"] == pytest.approx([0.25, 0.75])
     table = (tmp_path / "single_table.md").read_text()
     assert "| 2^H pad contacts | [0, 1] | 1.50 / 2.00, 3.00 / 1.00 | +0.750 ± 1.250 |" in table
+    for variant in ("0,1,0", "1,1,0"):  # one object: 2^H is 1 by definition, no diversity section
+        write_run(tmp_path / "one", variant, 0, None)
+        path = ex.run_dir(tmp_path / "one", "single", variant, 0) / "explore.json"
+        path.write_text(json.dumps({**json.loads(path.read_text()), "objects": ["cube"], "effective_objects": 1.0}))
+    one = ex.summarize(tmp_path / "one", dataclasses.replace(cfg, seeds=(0,)))
+    assert one["scenes"]["single"]["paired_diversity"] == {}
     write_run(tmp_path / "alone", "0,1,0", 0, None)  # no (1,1,0): no diversity section
     alone = ex.summarize(tmp_path / "alone", dataclasses.replace(cfg, seeds=(0,)))
     assert alone["scenes"]["single"]["paired_diversity"] == {}
