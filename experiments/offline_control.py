@@ -104,8 +104,11 @@ def lifts_in_data(rewards: np.ndarray, starts: np.ndarray) -> int:
     return int(len(np.unique(episode[rewards > 0])))
 
 
-def run_arm(share: float, seed: int, budgets: list[int], args, out: Path) -> list[dict]:
-    """Collects one buffer and trains the offline phase on it for each budget; returns one row per budget."""
+def run_arm(share: float, seed: int, budgets: list[int], args, out: Path, done: list[dict]) -> list[dict]:
+    """Collects one buffer and trains the offline phase on it for each budget; returns one row per budget.
+
+    After each budget, offline_control.json is rewritten with ``done`` (the earlier arms' rows) and this arm's.
+    """
     env = ExploreEnv(SCENE, images=False, max_episode_steps=args.episode_steps, seed=seed, start_xy_range=0.12)
     eval_env = ExploreEnv(SCENE, images=False, max_episode_steps=args.episode_steps, seed=seed, start_xy_range=0.12)
     base = ex.PRESETS["cpu"]
@@ -150,7 +153,7 @@ def run_arm(share: float, seed: int, budgets: list[int], args, out: Path) -> lis
             }
         )
         print(json.dumps({k: v for k, v in rows[-1].items() if k != "eval_returns"}), flush=True)
-        (out / "offline_control.json").write_text(json.dumps(args.done + rows, indent=1))
+        (out / "offline_control.json").write_text(json.dumps(done + rows, indent=1))
     env.close()
     eval_env.close()
     return rows
@@ -190,12 +193,12 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     budgets = [int(u) for u in args.updates.split(",")]
-    args.done = []
+    done: list[dict] = []
     for seed in (int(s) for s in args.seeds.split(",")):
         for share in (float(s) for s in args.shares.split(",")):
-            args.done += run_arm(share, seed, budgets, args, out)
-    (out / "offline_control.md").write_text(table(args.done))
-    print(table(args.done))
+            done += run_arm(share, seed, budgets, args, out, done)
+    (out / "offline_control.md").write_text(table(done))
+    print(table(done))
 
 
 if __name__ == "__main__":

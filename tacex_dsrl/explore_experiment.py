@@ -544,14 +544,12 @@ def summarize(root: Path, cfg: ExperimentConfig) -> dict:
     summary: dict = {"config": to_dict(cfg), "scenes": {}}
     for scene in cfg.scenes:
         rows: dict[str, dict[str, Any]] = {}
-        per_seed: dict[str, dict[int, Any]] = {}  # variant -> seed -> pad-contact frequency (from JSON)
         seed_runs: dict[str, dict[int, dict]] = {}  # variant -> seed -> the run's JSON
         for variant in cfg.variants:
             runs = {s: _read_run(run_dir(root, scene, variant, s)) for s in cfg.seeds}
             runs = {s: r for s, r in runs.items() if r}
             if not runs:
                 continue
-            per_seed[variant] = {s: r.get("pad_contact_frequency") for s, r in runs.items()}
             seed_runs[variant] = runs
             vals = list(runs.values())
             row: dict[str, Any] = {
@@ -569,9 +567,12 @@ def summarize(root: Path, cfg: ExperimentConfig) -> dict:
             if safety:
                 row["safety"] = safety
             rows[variant] = row
+        pad: dict[str, dict[int, Any]] = {  # variant -> seed -> pad-contact frequency
+            v: {s: r.get("pad_contact_frequency") for s, r in runs.items()} for v, runs in seed_runs.items()
+        }
         summary["scenes"][scene] = {
             "variants": rows,
-            "paired": _paired(per_seed),
+            "paired": _paired(pad),
             "paired_diversity": _paired_diversity(seed_runs),
         }
     root = Path(root)
