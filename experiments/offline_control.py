@@ -189,13 +189,20 @@ def main() -> None:
     parser.add_argument("--seeds", default="0")
     parser.add_argument("--out", default="runs/offline-control")
     args = parser.parse_args()
+    try:
+        shares = [float(s) for s in args.shares.split(",")]
+        budgets = [int(u) for u in args.updates.split(",")]
+        seeds = [int(s) for s in args.seeds.split(",")]
+    except ValueError:
+        parser.error("--shares takes numbers, --updates and --seeds integers, each a comma list (e.g. 0.5,0.1)")
+    if not all(0.0 <= s <= 1.0 for s in shares) or min(budgets) < 1 or min(seeds) < 0 or args.steps < 1:
+        parser.error("shares must lie in [0, 1], update budgets and --steps be >= 1, seeds >= 0")
     torch.set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    budgets = [int(u) for u in args.updates.split(",")]
     done: list[dict] = []
-    for seed in (int(s) for s in args.seeds.split(",")):
-        for share in (float(s) for s in args.shares.split(",")):
+    for seed in seeds:
+        for share in shares:
             done += run_arm(share, seed, budgets, args, out, done)
     (out / "offline_control.md").write_text(table(done))
     print(table(done))
