@@ -4,7 +4,7 @@ A `Selection` names a preset of ``tacex_dsrl.explore_experiment.PRESETS`` and
 what to change in it (scenes, variants, seeds, sizes, the bonus). `explore`
 runs every (scene, variant, seed) of it: the reward-free exploration on the
 scene's env from ``tasks`` (resuming a stopped run from its checkpoint), then
-offline SAC on the relabelled buffer; then the summary table and the plots.
+an offline learner on the relabelled buffer; then the summary table and the plots.
 `offline` re-runs the offline phase on the kept buffers. Both own the rules
 for runs already on disk: refuse, resume (skip what is done) or overwrite.
 
@@ -53,7 +53,8 @@ class Selection:
         variants: Variant names (weights like ``"0,1,0"``, ``"random"``, ``"drq"``).
         seeds: Seeds.
         steps: Exploration env steps per run.
-        offline_updates: Offline SAC updates per run.
+        offline_updates: Offline updates per run.
+        offline_learner: ``"iql"`` or ``"sac"`` (``ExperimentConfig.offline_learner``).
         keep_buffers: Keep each run's buffer after its offline phase (False keeps the preset's).
         bonus: ``"intrinsic"`` or ``"maxinfo"`` (``DynamicsConfig.bonus``).
         aggregation: ``"norm"`` or ``"log_ratio"`` (``DynamicsConfig.aggregation``).
@@ -74,6 +75,7 @@ class Selection:
     seeds: tuple[int, ...] | None = None
     steps: int | None = None
     offline_updates: int | None = None
+    offline_learner: str | None = None
     keep_buffers: bool = False
     bonus: str | None = None
     aggregation: str | None = None
@@ -117,7 +119,7 @@ class Selection:
         with user_input():
             changes = {
                 k: getattr(self, k)
-                for k in ("seeds", "steps", "offline_updates", "num_envs")
+                for k in ("seeds", "steps", "offline_updates", "offline_learner", "num_envs")
                 if getattr(self, k) is not None
             }
             if self.scenes is not None:
@@ -439,7 +441,7 @@ def explore(
 
 
 def offline(selection: Selection, resume: bool = False, report: Report = print) -> tuple[dict, list[Path]]:
-    """Trains one offline SAC per explored run (DrQ excepted) on its relabelled buffer; writes summary and plots.
+    """Trains one offline learner per explored run (DrQ excepted) on its relabelled buffer; writes summary and plots.
 
     Args:
         selection: The preset and its changes (the same as the exploration runs').

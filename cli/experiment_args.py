@@ -17,6 +17,7 @@ def add_selection_arguments(parser: argparse.ArgumentParser) -> None:
     """
     from app.explore import Selection
     from tacex_dsrl.config import AGGREGATIONS, BONUS_MODES
+    from tacex_dsrl.explore_experiment import OFFLINE_LEARNERS
     from tasks import EXPLORE_SCENES
 
     parser.add_argument(
@@ -37,7 +38,13 @@ def add_selection_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seeds", default=None, help="comma list of seeds (default: the preset's)")
     parser.add_argument("--steps", type=int, default=None, help="exploration env steps per run (default: the preset's)")
-    parser.add_argument("--offline-updates", type=int, default=None, help="offline SAC updates (default: the preset's)")
+    parser.add_argument("--offline-updates", type=int, default=None, help="offline updates (default: the preset's)")
+    parser.add_argument(
+        "--offline-learner",
+        default=None,
+        help=f"the offline phase's learner: {' or '.join(OFFLINE_LEARNERS)} (cpu preset: iql; paper: sac) "
+        "(default: the preset's)",
+    )
     parser.add_argument(
         "--keep-buffers",
         action="store_true",
@@ -86,6 +93,7 @@ def selection(args: argparse.Namespace):
         seeds=seeds,
         steps=args.steps,
         offline_updates=args.offline_updates,
+        offline_learner=getattr(args, "offline_learner", None),
         keep_buffers=getattr(args, "keep_buffers", False),
         bonus=args.bonus,
         aggregation=args.aggregation,

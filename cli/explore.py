@@ -2,8 +2,8 @@
 
 Runs every (scene, variant, seed) of a preset, or of the ones given: the
 reward-free exploration (resuming from the run's checkpoint if it was
-stopped), then offline SAC on the relabelled buffer; then the summary table
-and the plots. ``tacex-dsrl offline`` re-runs the offline phase on kept
+stopped), then an offline learner (IQL; SAC with the paper preset) on the
+relabelled buffer; then the summary table and the plots. ``tacex-dsrl offline`` re-runs the offline phase on kept
 buffers. The work is ``app.explore.explore``.
 """
 

@@ -26,7 +26,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     ),
     "offline": (
         "cli.offline",
-        "relabel frozen exploration buffers with pick-and-place reward, train SAC offline, plot",
+        "relabel frozen exploration buffers with pick-and-place reward, train IQL or SAC offline, plot",
     ),
     "push": ("cli.push", "upload a trained steering head to the Hugging Face Hub"),
     "sweep": (

@@ -1,7 +1,7 @@
 """``tacex-dsrl offline``: relabel frozen exploration buffers with the pick-and-place reward, train SAC offline.
 
 Reads the runs ``tacex-dsrl explore`` wrote under ``--out`` (same preset and
-selection), trains and evaluates one offline SAC per run without stepping
+selection), trains and evaluates one offline learner (IQL or SAC) per run without stepping
 the exploration env, then writes summary.json, table.md and the PNG figures.
 The work is ``app.explore.offline``.
 """

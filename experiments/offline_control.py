@@ -8,14 +8,14 @@ the hand starting anywhere over the table) in which a share of the episodes are
 noisy scripted grasps (``tasks.explore.scripted.ScriptedGrasp``, which lifts the
 cube 10 cm and holds it there) and the rest uniform random actions, relabels
 them with the scene's pick-and-place reward, and runs the preset's offline phase
-on them (`train_offline_sac`: SAC on state + tactile, the preset's sizes) for
-each budget of updates. After training it rolls the deterministic policy out
-and reports what it does: how low the hand goes, how often the gripper is
+on them (`train_offline_policy`: the preset's learner on state + tactile, the
+preset's sizes; ``--learner sac`` for SAC) for each budget of updates. After
+training it rolls the deterministic policy out and reports what it does: how low the hand goes, how often the gripper is
 closed and how far the cube rises.
 
 Usage:
     MUJOCO_GL=egl python experiments/offline_control.py [--shares 0.5,0.1] [--updates 3000,15000]
-        [--steps 30000] [--seeds 0] [--out runs/offline-control]
+        [--steps 30000] [--seeds 0] [--learner iql|sac] [--out runs/offline-control]
 """
 
 from __future__ import annotations
@@ -137,8 +137,10 @@ def run_arm(share: float, seed: int, budgets: list[int], args, out: Path, done: 
     frozen = FrozenBuffer(relabelled)
     rows = []
     for updates in budgets:
-        cfg = dataclasses.replace(base, offline_updates=updates, eval_every=max(1, updates // 10))
-        learner, off = ex.train_offline_sac(frozen, eval_env, seed, cfg)
+        cfg = dataclasses.replace(
+            base, offline_learner=args.learner, offline_updates=updates, eval_every=max(1, updates // 10)
+        )
+        learner, off = ex.train_offline_policy(frozen, eval_env, seed, cfg)
         rows.append(
             {
                 **data,
@@ -187,6 +189,7 @@ def main() -> None:
     parser.add_argument("--episode-steps", type=int, default=ex.PRESETS["cpu"].episode_steps)
     parser.add_argument("--noise", type=float, default=0.3, help="std of the Gaussian noise on scripted actions")
     parser.add_argument("--seeds", default="0")
+    parser.add_argument("--learner", choices=ex.OFFLINE_LEARNERS, default=ex.PRESETS["cpu"].offline_learner)
     parser.add_argument("--out", default="runs/offline-control")
     args = parser.parse_args()
     try:

@@ -32,6 +32,10 @@ class EncoderConfig:
             are then unused. The curiosity ensemble shares those features.
         frozen_dim: Size of each frozen tactile / visual feature (the
             curiosity ensemble's own frozen encoder too; authors' probe: 64).
+        normalize_state: Standardize the state by statistics fixed before
+            training (`Encoder.set_state_statistics`; the offline phase uses
+            its buffer's). Raw, the explore scenes' state spans centimetres
+            beside tactile features of order 1.
     """
 
     cnn_channels: tuple[int, ...] = (32, 32, 32, 32)
@@ -40,6 +44,7 @@ class EncoderConfig:
     tactile_latent_dim: int = 50  # not in the paper's table; matches visual_latent_dim
     frozen: bool = False
     frozen_dim: int = 64
+    normalize_state: bool = False
 
 
 @dataclass(frozen=True)
@@ -132,6 +137,32 @@ class DynamicsConfig:
             raise UserError(f"an ensemble needs at least 2 members to disagree, got num_members={self.num_members}")
         if self.aleatoric_std <= 0 or self.std_floor <= 0:
             raise UserError(f"aleatoric_std and std_floor must be positive, got {self.aleatoric_std}, {self.std_floor}")
+
+
+@dataclass(frozen=True)
+class IQLConfig:
+    """Implicit Q-learning (Kostrikov et al., 2022), the offline learner of the ``cpu`` preset.
+
+    Args:
+        expectile: tau of the value's expectile loss (IQL's locomotion setting: 0.7).
+        temperature: beta of the advantage-weighted actor (IQL: 3.0).
+        max_weight: Upper bound of the actor's weights exp(beta A) (IQL: 100).
+
+    Raises:
+        UserError: An expectile outside (0, 1), a negative temperature or a max weight <= 0.
+    """
+
+    expectile: float = 0.7
+    temperature: float = 3.0
+    max_weight: float = 100.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.expectile < 1.0:
+            raise UserError(f"the IQL expectile must be in (0, 1), got {self.expectile!r}")
+        if self.temperature < 0 or self.max_weight <= 0:
+            raise UserError(
+                f"the IQL temperature must be >= 0 and max_weight > 0, got {self.temperature!r}, {self.max_weight!r}"
+            )
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ Layout under an output root::
 
     <root>/<scene>/<variant>/seed<k>/buffer.safetensors   frozen exploration data
                                      explore.json          metrics of the run
-                                     offline.json          offline SAC evaluations
+                                     offline.json          offline evaluations
     <root>/summary.json, <root>/table.md (the selection run last), <root>/<scene>_summary.json,
     <root>/<scene>_table.md, <root>/*.png
 
@@ -159,6 +159,9 @@ def check_variants(variants) -> tuple[str, ...]:
     return names
 
 
+OFFLINE_LEARNERS = ("iql", "sac")
+
+
 def _weights_name(text: str) -> str:
     try:  # "0,1.0,0" is "0,1,0"
         return str(parse_weights(text)) if text not in BASELINES else text
@@ -208,7 +211,10 @@ class ExperimentConfig:
         seeds: Seeds; each (scene, variant, seed) is one run.
         steps: Env steps of exploration (and of DrQ's online training).
         episode_steps: Episode length.
-        offline_updates: Offline SAC gradient steps per run.
+        offline_learner: The offline phase's learner: ``"iql"`` (the ``cpu``
+            preset's, by measurement on the offline control) or ``"sac"`` (the
+            paper's and the ``paper`` preset's).
+        offline_updates: Offline gradient steps per run.
         eval_every: Offline updates between evaluations.
         eval_episodes: Episodes per evaluation.
         curve_window: Steps per point of the pad-contact curve.
@@ -232,8 +238,11 @@ class ExperimentConfig:
     seeds: tuple[int, ...] = (0, 1, 2)
     steps: int = 60_000
     episode_steps: int = 100
-    offline_updates: int = 3000
-    eval_every: int = 300
+    offline_learner: str = "iql"
+    # IQL on the offline control (50% noisy scripted lifts) first lifted at 8000 updates and lifted in 2 of 3
+    # episodes from 14k on (experiments/results/offline_control/); SAC never did, at any budget up to 30k.
+    offline_updates: int = 20_000
+    eval_every: int = 1000
     eval_episodes: int = 2
     curve_window: int = 2000
     tail_fraction: float = 0.2
@@ -256,6 +265,10 @@ class ExperimentConfig:
         for name in ("steps", "episode_steps", "curve_window", "eval_every", "eval_episodes"):
             if getattr(self, name) <= 0:
                 raise UserError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.offline_learner not in OFFLINE_LEARNERS:
+            raise UserError(
+                f"unknown offline learner {self.offline_learner!r}; accepted: {', '.join(OFFLINE_LEARNERS)}"
+            )
         if self.offline_updates < 0 or self.checkpoint_every < 0:
             raise UserError("offline_updates and checkpoint_every must be non-negative")
         if not 0.0 < self.tail_fraction <= 1.0:
@@ -302,6 +315,7 @@ PRESETS: dict[str, ExperimentConfig] = {
     "paper": ExperimentConfig(
         seeds=(0, 1, 2, 3, 4),
         steps=1_500_000,
+        offline_learner="sac",
         offline_updates=100_000,
         eval_every=10_000,
         eval_episodes=10,
@@ -460,10 +474,11 @@ def offline_run(eval_env, reward_fn: Callable, scene: str, seed: int, cfg: Exper
     if not path.exists():
         raise FileNotFoundError(f"no exploration buffer at {path}; run `tacex-dsrl explore` for it first")
     frozen = FrozenBuffer(relabel(ReplayBuffer.load(path), reward_fn))
-    _, log = train_offline_sac(frozen, eval_env, seed, cfg)
+    _, log = train_offline_policy(frozen, eval_env, seed, cfg)
     result = {
         "scene": scene,
         "seed": seed,
+        "learner": cfg.offline_learner,
         "updates": cfg.offline_updates,
         "eval_updates": log.eval_updates,
         "eval_returns": log.eval_returns,
@@ -475,25 +490,35 @@ def offline_run(eval_env, reward_fn: Callable, scene: str, seed: int, cfg: Exper
     return result
 
 
-def train_offline_sac(
+def train_offline_policy(
     frozen: FrozenBuffer, eval_env, seed: int, cfg: ExperimentConfig
 ) -> tuple[SACLearner, OfflineLog]:
-    """The offline phase of `offline_run` on a relabelled, frozen buffer: SAC on state + tactile.
+    """The offline phase of `offline_run` on a relabelled, frozen buffer: ``cfg.offline_learner`` on state + tactile.
+
+    The state is standardized by the buffer's own statistics (saved with the
+    learner): raw, the pad position spans centimetres beside tactile features
+    of order 1, and on the offline control neither learner reached the cube.
 
     Args:
         frozen: The relabelled buffer.
         eval_env: The scene's env without images, for the evaluation episodes only.
         seed: Torch seed; evaluation episodes reset with ``10_000 + seed`` onwards.
-        cfg: Experiment sizes (``offline_updates``, ``eval_every``, ``eval_episodes``, the learner).
+        cfg: Experiment sizes (``offline_learner``, ``offline_updates``, ``eval_every``,
+            ``eval_episodes``, the learner).
 
     Returns:
         (the trained learner, its OfflineLog).
     """
-    from tacex_dsrl.learner import SACLearner
+    from tacex_dsrl.learner import IQLLearner, SACLearner
 
     torch.manual_seed(seed)
     spec = dataclasses.replace(frozen.spec, image_shape=None)
-    learner = SACLearner(spec, frozen.action_dim, cfg.learner)
+    lc = cfg.learner
+    lc = dataclasses.replace(lc, encoder=dataclasses.replace(lc.encoder, normalize_state=bool(spec.state_dim)))
+    learner = (IQLLearner if cfg.offline_learner == "iql" else SACLearner)(spec, frozen.action_dim, lc)
+    if spec.state_dim:
+        mean, std = frozen.state_statistics()
+        learner.encoder.set_state_statistics(torch.from_numpy(mean), torch.from_numpy(std))
     log = train_offline(
         learner,
         frozen,

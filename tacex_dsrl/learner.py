@@ -1,4 +1,4 @@
-"""SAC and MaxInfoSAC learners over encoded observations.
+"""SAC, MaxInfoSAC, DrQ and (offline) IQL learners over encoded observations.
 
 The critic trains the encoder; the actor reads detached features (DrQ-v2's
 split). MaxInfoSAC adds a `Curiosity` component (ensemble dynamics over a
@@ -22,11 +22,11 @@ from torch import nn
 
 from tacex_dsrl import losses
 from tacex_dsrl.checkpoint import load_tensors, optimizer_from_flat, optimizer_to_flat, save_tensors
-from tacex_dsrl.config import LearnerConfig, from_dict, to_dict
+from tacex_dsrl.config import IQLConfig, LearnerConfig, from_dict, to_dict
 from tacex_dsrl.curiosity import Curiosity, summed_taxels  # noqa: F401  (summed_taxels is public here too)
 from tacex_dsrl.drq import shift_batch
 from tacex_dsrl.errors import UserError
-from tacex_dsrl.networks import Actor, DoubleCritic, Encoder, adam, concat_features, with_step_kernel
+from tacex_dsrl.networks import Actor, DoubleCritic, Encoder, adam, concat_features, mlp, with_step_kernel
 from tacex_dsrl.types import Batch, Observation, ObservationSpec
 from tacex_dsrl.weights import ModalityWeights, parse_weights
 
@@ -196,7 +196,11 @@ class SACLearner(nn.Module):
             ValueError: If the file was saved by a different learner or config.
         """
         tensors, meta = load_tensors(path)
-        theirs, ours = meta.get("learner", {}), self.describe()
+        theirs, ours = dict(meta.get("learner", {})), self.describe()
+        try:  # a config field added since the file was written reads as its default
+            theirs["config"] = to_dict(from_dict(LearnerConfig, theirs["config"]))
+        except (KeyError, TypeError, ValueError, UserError):
+            pass  # a foreign config: the comparison below names it
         for key in sorted(set(ours) - {"num_updates"}):
             if json.dumps(theirs.get(key), sort_keys=True) != json.dumps(ours[key], sort_keys=True):
                 raise UserError(
@@ -333,8 +337,76 @@ class DrQLearner(SACLearner):
         return shift_batch(batch, self.pad)
 
 
+class IQLLearner(SACLearner):
+    """Implicit Q-learning: an offline learner that never evaluates Q at actions outside the data.
+
+    V is an upper expectile of Q(s, a) over the buffer's actions, Q regresses
+    on r + gamma V(s'), and the actor clones the data's actions weighted by
+    exp(beta (Q - V)). SAC's entropy temperature is kept but unused. Offline
+    SAC bootstraps from the actor's actions, where a frozen buffer cannot
+    correct the critic; on the offline control (`experiments/offline_control.py`)
+    its Q diverged and its policy never reached the cube.
+
+    Args:
+        spec: Observation modalities and shapes.
+        action_dim: Size of the action.
+        cfg: Learner configuration; ``cfg.sac`` gives widths, learning rates and tau.
+        device: Torch device.
+        iql: Expectile, temperature and weight bound.
+    """
+
+    kind = "iql"
+
+    def __init__(
+        self,
+        spec: ObservationSpec,
+        action_dim: int,
+        cfg: LearnerConfig = LearnerConfig(),
+        device: str | torch.device = "cpu",
+        iql: IQLConfig = IQLConfig(),
+    ) -> None:
+        super().__init__(spec, action_dim, cfg, device)
+        self.iql = iql
+        self.value = mlp(self.encoder.out_dim, cfg.sac.hidden, 1).to(device)
+        self.value_opt = adam(self.value.parameters(), lr=cfg.sac.critic_lr)
+
+    def update(self, batch: Batch, bonus: bool = True) -> dict[str, float]:
+        """One step of V (expectile), Q (TD on V(s')) and the advantage-weighted actor; ``bonus`` is unused."""
+        s = concat_features(self.encoder(batch.obs))
+        with torch.no_grad():
+            s2 = concat_features(self.encoder(batch.next_obs))
+            target = batch.rewards + batch.discounts * (1.0 - batch.dones) * self.value(s2).squeeze(-1)
+            target_q = torch.min(*self.target_critic(s.detach(), batch.actions))
+        sd = s.detach()
+        v = self.value(sd).squeeze(-1)
+        v_loss, info = losses.expectile_loss(target_q - v, self.iql.expectile)
+        self.value_opt.zero_grad(set_to_none=True)
+        v_loss.backward()
+        self.value_opt.step()
+        q1, q2 = self.critic(s, batch.actions)
+        c_loss, c_info = losses.critic_loss(q1, q2, target)
+        self.critic_opt.zero_grad(set_to_none=True)
+        c_loss.backward()
+        self.critic_opt.step()
+        a_loss, a_info = losses.advantage_weighted_loss(
+            self.actor.log_prob(sd, batch.actions), target_q - v.detach(), self.iql.temperature, self.iql.max_weight
+        )
+        self.actor_opt.zero_grad(set_to_none=True)
+        a_loss.backward()
+        self.actor_opt.step()
+        soft_update(self.target_critic, self.critic, self.cfg.sac.tau)
+        self.num_updates += 1
+        return {**info, **c_info, **a_info}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {**super().optimizers(), "value_opt": self.value_opt}
+
+    def describe(self) -> dict:
+        return {**super().describe(), "iql": to_dict(self.iql)}
+
+
 LEARNERS: dict[str, type[SACLearner]] = {
-    cls.kind: cls for cls in (SACLearner, MaxInfoSACLearner, SummedTaxelMaxInfoSACLearner, DrQLearner)
+    cls.kind: cls for cls in (SACLearner, MaxInfoSACLearner, SummedTaxelMaxInfoSACLearner, DrQLearner, IQLLearner)
 }
 
 
@@ -355,6 +427,8 @@ def load_learner(path: str | Path, device: str | torch.device = "cpu") -> SACLea
     learner: SACLearner
     if issubclass(cls, MaxInfoSACLearner):  # its describe() always writes "weights"
         learner = cls(spec, desc["action_dim"], parse_weights(desc["weights"]), cfg, device)
+    elif issubclass(cls, IQLLearner):
+        learner = cls(spec, desc["action_dim"], cfg, device, from_dict(IQLConfig, desc["iql"]))
     else:
         learner = cls(spec, desc["action_dim"], cfg, device)
     learner.load(path)

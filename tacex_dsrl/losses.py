@@ -122,3 +122,35 @@ def dynamics_loss(preds: dict[str, torch.Tensor], targets: dict[str, torch.Tenso
     info = {"losses/dynamics": loss.item() / members}
     info.update({f"dynamics/{k}": v.mean().item() for k, v in per_block.items()})
     return loss, info
+
+
+def expectile_loss(diff: torch.Tensor, expectile: float) -> tuple[torch.Tensor, Info]:
+    """IQL's value loss: mean |tau - 1(diff < 0)| diff^2, with diff = Q(s, a) - V(s) on data actions.
+
+    Above 0.5 the loss weighs under-estimates more, so V approaches an upper
+    expectile of Q over the data's actions: a max over in-distribution actions
+    that never queries Q at an action the buffer lacks.
+
+    Args:
+        diff: Q(s, a) - V(s), (B,); Q is treated as a constant.
+        expectile: tau in (0, 1) (0.5: the mean, the SARSA value).
+    """
+    weight = torch.where(diff < 0, 1.0 - expectile, expectile)
+    loss = (weight * diff**2).mean()
+    return loss, {"losses/value": loss.item(), "value/advantage": diff.mean().item()}
+
+
+def advantage_weighted_loss(
+    log_prob: torch.Tensor, advantage: torch.Tensor, temperature: float, max_weight: float
+) -> tuple[torch.Tensor, Info]:
+    """IQL's actor loss: -mean(exp(beta A) log pi(a|s)) over data actions, the weights clipped at ``max_weight``.
+
+    Args:
+        log_prob: log pi(a|s) of the data actions, (B,).
+        advantage: Q(s, a) - V(s), (B,) (a constant).
+        temperature: beta; 0 is behaviour cloning.
+        max_weight: Upper bound of the weights (IQL: 100).
+    """
+    weight = torch.exp(temperature * advantage.detach()).clamp(max=max_weight)
+    loss = -(weight * log_prob).mean()
+    return loss, {"losses/actor": loss.item(), "actor/weight": weight.mean().item()}

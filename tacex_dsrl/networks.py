@@ -206,12 +206,19 @@ class Encoder(nn.Module):
         cfg: Encoder sizes.
     """
 
+    state_mean: torch.Tensor  # buffers, present exactly when ``normalize_state``
+    state_std: torch.Tensor
+
     def __init__(self, spec: ObservationSpec, cfg: EncoderConfig) -> None:
         super().__init__()
         self.spec = spec
         self.visual = None
         self.tactile = None
         self.frozen = FrozenFeatures(spec, cfg.frozen_dim) if cfg.frozen else None
+        self.normalize_state = bool(cfg.normalize_state and spec.state_dim)
+        if self.normalize_state:  # saved with the weights, so a loaded policy standardizes as it trained
+            self.register_buffer("state_mean", torch.zeros(int(spec.state_dim or 0)))
+            self.register_buffer("state_std", torch.ones(int(spec.state_dim or 0)))
         if self.frozen is not None:
             self.dims = dict(self.frozen.dims)
             self.out_dim = sum(self.dims.values())
@@ -229,8 +236,36 @@ class Encoder(nn.Module):
             self.dims["visual"] = self.visual.out_dim
         self.out_dim = sum(self.dims.values())
 
+    def set_state_statistics(self, mean: torch.Tensor, std: torch.Tensor, floor: float = 1e-3) -> None:
+        """Fixes the state's standardization (``normalize_state``): latent = (state - mean) / max(std, floor).
+
+        Args:
+            mean: Per-dimension mean (state_dim,), e.g. of an offline buffer's states.
+            std: Per-dimension standard deviation (state_dim,).
+            floor: Lower bound of the std, so that a constant dimension stays finite.
+
+        Raises:
+            ValueError: If the encoder does not normalize its state, or on a shape mismatch.
+        """
+        if not self.normalize_state:
+            raise ValueError(
+                "this encoder was built without normalize_state; build it with EncoderConfig(normalize_state=True)"
+            )
+        if mean.shape != self.state_mean.shape or std.shape != self.state_std.shape:
+            raise ValueError(
+                f"state statistics must have shape {tuple(self.state_mean.shape)}, got {tuple(mean.shape)}"
+            )
+        self.state_mean.copy_(mean)
+        self.state_std.copy_(std.clamp_min(floor))
+
     def forward(self, obs: Observation) -> dict[str, torch.Tensor]:
         """Returns modality name -> feature, in the order latent, tactile, visual."""
+        feats = self._features(obs)
+        if self.normalize_state:
+            feats["latent"] = (feats["latent"] - self.state_mean) / self.state_std
+        return feats
+
+    def _features(self, obs: Observation) -> dict[str, torch.Tensor]:
         if self.frozen is not None:
             return self.frozen(obs)
         feats = {}
@@ -273,9 +308,7 @@ class Actor(nn.Module):
         Returns:
             (action (B, action_dim) within +-magnitude, log_prob (B,)).
         """
-        mean, log_std = self.net(s).chunk(2, dim=-1)
-        # Smooth bounds on log-std, as jaxrl's NormalTanhPolicy.
-        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (torch.tanh(log_std) + 1)
+        mean, log_std = self._mean_log_std(s)
         if deterministic:
             u = mean
         else:
@@ -286,6 +319,22 @@ class Actor(nn.Module):
         action = torch.tanh(u)
         log_prob = log_prob - s.new_tensor(math.log(self.magnitude)) * u.shape[-1]
         return action * self.magnitude, log_prob
+
+    def _mean_log_std(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, log_std = self.net(s).chunk(2, dim=-1)
+        # Smooth bounds on log-std, as jaxrl's NormalTanhPolicy.
+        return mean, self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (torch.tanh(log_std) + 1)
+
+    def log_prob(self, s: torch.Tensor, actions: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+        """log pi(a|s) of given actions (B, action_dim): what behaviour cloning and IQL's actor maximise.
+
+        Actions at the bounds are moved ``eps`` inside them (atanh is infinite there).
+        """
+        mean, log_std = self._mean_log_std(s)
+        x = (actions / self.magnitude).clamp(-1.0 + eps, 1.0 - eps)
+        u = torch.atanh(x)
+        log_prob = (-0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        return log_prob - torch.log(self.magnitude * (1.0 - x**2)).sum(-1)
 
 
 class DoubleCritic(nn.Module):

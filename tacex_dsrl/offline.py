@@ -1,4 +1,4 @@
-"""Offline RL on a frozen exploration buffer: relabel, then train SAC without env steps.
+"""Offline RL on a frozen exploration buffer: relabel, then train a learner (IQL, SAC) without env steps.
 
 `relabel` returns a copy whose rewards are recomputed from a stored extra
 (the object positions after each transition); observations, actions,
@@ -65,6 +65,15 @@ class FrozenBuffer:
     def sample(self, batch_size: int, device="cpu"):
         """A uniformly sampled Batch (see `ReplayBuffer.sample`)."""
         return self._buffer.sample(batch_size, device)
+
+    def state_statistics(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-dimension mean and standard deviation of the buffer's states, float32 (state_dim,) each.
+
+        Raises:
+            KeyError: If the buffer stores no state.
+        """
+        states = self._buffer.fields["obs/state"][: len(self)]
+        return states.mean(0).astype(np.float32), states.std(0).astype(np.float32)
 
     def add(self, *args, **kwargs) -> None:
         """Always raises: offline training must not add data."""

@@ -14,6 +14,7 @@ from cli.main import main
         (["explore", "--seeds", "a,b"], "--seeds 'a,b' is not a comma list of integers"),
         (["offline", "--steps", "0"], "steps must be positive, got 0"),
         (["explore", "--variants", "0,-1,0"], "unknown variant(s) ['0,-1,0']"),
+        (["offline", "--offline-learner", "cql"], "unknown offline learner 'cql'; accepted: iql, sac"),
     ],
 )
 def test_bad_options_exit_2_with_one_sentence(argv, message, capsys, tmp_path):
@@ -94,7 +95,13 @@ def test_the_options_become_one_typed_selection():
     )
     cfg = chosen.config()
     assert (cfg.scenes, cfg.variants, cfg.seeds, cfg.steps) == (("multi",), ("1,1,0", "random"), (3, 4), 500)
-    assert cfg.offline_updates == 3000 and chosen.root == Path("runs/explore-cpu")  # the preset's
+    assert cfg.offline_updates == 20_000 and cfg.offline_learner == "iql"  # the preset's
+    assert chosen.root == Path("runs/explore-cpu")
+    paper = selection(parser.parse_args(["--preset", "paper", "--offline-learner", "iql", "--offline-updates", "9"]))
+    assert (paper.config().offline_learner, paper.config().offline_updates) == ("iql", 9)
+    from tacex_dsrl.explore_experiment import PRESETS
+
+    assert PRESETS["paper"].offline_learner == "sac", "the paper's offline learner"
 
 
 def test_scene_option_help_names_the_scenes_tasks_offers(capsys):

@@ -9,6 +9,7 @@ import pytest
 from gymnasium import spaces
 
 from tacex_dsrl import explore_experiment as ex
+from tacex_dsrl.errors import UserError
 from tacex_dsrl.exploration import make_buffer, run_exploration, spec_of
 from tacex_dsrl.learner import SACLearner
 from tacex_dsrl.offline import FrozenBuffer, relabel, train_offline
@@ -142,6 +143,25 @@ def test_offline_training_reads_the_frozen_buffer_and_only_its_evaluation_steps_
     assert log.final_return == pytest.approx(np.mean(log.eval_returns))
     for k, v in snapshot.items():
         np.testing.assert_array_equal(relabelled.fields[k], v, err_msg=k)
+
+
+@pytest.mark.parametrize("kind", ["iql", "sac"])
+def test_the_offline_phase_builds_its_learner_and_standardizes_the_state_by_the_buffer(kind):
+    from tacex_dsrl.learner import IQLLearner
+
+    buf, _, _ = _explored_buffer()
+    frozen = FrozenBuffer(relabel(buf, lambda pos: (pos[:, 0, 0] > 0.5).astype(np.float32)))
+    cfg = ex.ExperimentConfig(
+        scenes=("point",), offline_learner=kind, offline_updates=4, eval_every=2, eval_episodes=1, learner=TINY
+    )
+    learner, log = ex.train_offline_policy(frozen, PointEnv(), 0, cfg)
+    assert type(learner) is (IQLLearner if kind == "iql" else SACLearner)
+    assert learner.num_updates == 4 and log.eval_updates == [2, 4]
+    states = buf.fields["obs/state"][:60]
+    np.testing.assert_allclose(learner.encoder.state_mean.numpy(), states.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(learner.encoder.state_std.numpy(), np.maximum(states.std(0), 1e-3), rtol=1e-5)
+    with pytest.raises(UserError, match="unknown offline learner 'bc'; accepted: iql, sac"):
+        dataclasses.replace(cfg, offline_learner="bc")
 
 
 def test_short_exploration_run_writes_buffer_metrics_and_plot(tmp_path):
