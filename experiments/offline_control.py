@@ -14,7 +14,7 @@ training it rolls the deterministic policy out and reports what it does: how low
 closed and how far the cube rises.
 
 Usage:
-    MUJOCO_GL=egl python experiments/offline_control.py [--shares 0.5,0.1] [--updates 3000,15000]
+    MUJOCO_GL=egl python experiments/offline_control.py [--shares 0.5,0.1] [--updates 20000]
         [--steps 30000] [--seeds 0] [--learner iql|sac] [--out runs/offline-control]
 """
 
@@ -144,6 +144,7 @@ def run_arm(share: float, seed: int, budgets: list[int], args, out: Path, done: 
         rows.append(
             {
                 **data,
+                "learner": args.learner,
                 "updates": updates,
                 "eval_returns": off.eval_returns,
                 "final_return": off.final_return,
@@ -161,10 +162,11 @@ def run_arm(share: float, seed: int, budgets: list[int], args, out: Path, done: 
     return rows
 
 
+OLD_LEARNER = "sac, raw state"  # rows written before the learner was recorded (and the state standardized)
 TABLE_HEADER = (
-    "| scripted share | seed | episodes with lift reward | relabelled reward sum | scripted policy's return | updates "
-    "| offline return (final 10 evals) | best eval | alpha | mean Q on the data | hand lowest z (m) | grip closed "
-    "| cube rise (m) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+    "| scripted share | seed | episodes with lift reward | relabelled reward sum | scripted policy's return | learner "
+    "| updates | offline return (final 10 evals) | best eval | alpha | mean Q on the data | hand lowest z (m) "
+    "| grip closed | cube rise (m) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
 )
 
 
@@ -172,7 +174,8 @@ def table(rows: list[dict]) -> str:
     """The rows as Markdown."""
     body = "".join(
         f"| {r['share']:.2f} | {r['seed']} | {r['episodes_with_lift']} / {r['episodes']} | "
-        f"{r['relabelled_reward_sum']:.1f} | {r['scripted_policy_return']:.1f} | {r['updates']} | "
+        f"{r['relabelled_reward_sum']:.1f} | {r['scripted_policy_return']:.1f} | {r.get('learner', OLD_LEARNER)} | "
+        f"{r['updates']} | "
         f"{r['final_return']:.3f} | {r['best_eval_return']:.3f} | "
         f"{r['alpha']:.3f} | {r.get('q_data_mean', float('nan')):.1f} | {r['hand_min_z']:.3f} | "
         f"{r['grip_closed']:.2f} | {r['cube_max_rise']:.3f} |\n"
@@ -184,7 +187,9 @@ def table(rows: list[dict]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--shares", default="0.5,0.1", help="comma list of scripted-episode shares")
-    parser.add_argument("--updates", default="3000,15000", help="comma list of offline update budgets")
+    parser.add_argument(
+        "--updates", default=str(ex.PRESETS["cpu"].offline_updates), help="comma list of offline update budgets"
+    )
     parser.add_argument("--steps", type=int, default=30_000, help="transitions per buffer")
     parser.add_argument("--episode-steps", type=int, default=ex.PRESETS["cpu"].episode_steps)
     parser.add_argument("--noise", type=float, default=0.3, help="std of the Gaussian noise on scripted actions")
