@@ -258,7 +258,7 @@ def explore_one(
 
 
 def offline_one(scene: str, seed: int, cfg: ex.ExperimentConfig, out: Path, sensor: dict | None = None) -> dict:
-    """Offline SAC on the run's relabelled buffer, evaluated on the scene's env without images.
+    """The offline learner on the run's relabelled buffer, evaluated on the scene's env without images.
 
     Args:
         scene: Scene name.

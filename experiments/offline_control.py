@@ -177,7 +177,8 @@ def table(rows: list[dict]) -> str:
         f"{r['relabelled_reward_sum']:.1f} | {r['scripted_policy_return']:.1f} | {r.get('learner', OLD_LEARNER)} | "
         f"{r['updates']} | "
         f"{r['final_return']:.3f} | {r['best_eval_return']:.3f} | "
-        f"{r['alpha']:.3f} | {r.get('q_data_mean', float('nan')):.1f} | {r['hand_min_z']:.3f} | "
+        f"{'–' if r.get('learner') == 'iql' else format(r['alpha'], '.3f')} | "  # IQL keeps alpha unused
+        f"{r.get('q_data_mean', float('nan')):.1f} | {r['hand_min_z']:.3f} | "
         f"{r['grip_closed']:.2f} | {r['cube_max_rise']:.3f} |\n"
         for r in rows
     )
