@@ -240,7 +240,7 @@ class ExperimentConfig:
     episode_steps: int = 100
     offline_learner: str = "iql"
     # IQL on the offline control (50% noisy scripted lifts) first lifted at 8000 updates and lifted in 2 of 3
-    # episodes from 14k on (experiments/results/offline_control/); SAC never did, at any budget up to 30k.
+    # episodes from 10k on (experiments/results/README.md); SAC never did, at any budget up to 30k.
     offline_updates: int = 20_000
     eval_every: int = 1000
     eval_episodes: int = 2
