@@ -3,8 +3,9 @@
 Runs every (scene, variant, seed) of a preset, or of the ones given: the
 reward-free exploration (resuming from the run's checkpoint if it was
 stopped), then an offline learner (IQL; SAC with the paper preset) on the
-relabelled buffer; then the summary table and the plots. ``tacex-dsrl offline`` re-runs the offline phase on kept
-buffers. The work is ``app.explore.explore``.
+relabelled buffer; then the summary table and the plots. ``tacex-dsrl
+offline`` re-runs the offline phase on kept buffers. The work is
+``app.explore.explore``.
 """
 
 from __future__ import annotations

@@ -1,9 +1,10 @@
-"""``tacex-dsrl offline``: relabel frozen exploration buffers with the pick-and-place reward, train SAC offline.
+"""``tacex-dsrl offline``: relabel frozen exploration buffers with the pick-and-place reward, train offline.
 
 Reads the runs ``tacex-dsrl explore`` wrote under ``--out`` (same preset and
-selection), trains and evaluates one offline learner (IQL or SAC) per run without stepping
-the exploration env, then writes summary.json, table.md and the PNG figures.
-The work is ``app.explore.offline``.
+selection), trains and evaluates one offline learner (IQL or SAC,
+``--offline-learner``) per run without stepping the exploration env, then
+writes summary.json, table.md and the PNG figures. The work is
+``app.explore.offline``.
 """
 
 from __future__ import annotations

@@ -10,8 +10,8 @@ cube 10 cm and holds it there) and the rest uniform random actions, relabels
 them with the scene's pick-and-place reward, and runs the preset's offline phase
 on them (`train_offline_policy`: the preset's learner on state + tactile, the
 preset's sizes; ``--learner sac`` for SAC) for each budget of updates. After
-training it rolls the deterministic policy out and reports what it does: how low the hand goes, how often the gripper is
-closed and how far the cube rises.
+training it rolls the deterministic policy out and reports what it does: how
+low the hand goes, how often the gripper is closed and how far the cube rises.
 
 Usage:
     MUJOCO_GL=egl python experiments/offline_control.py [--shares 0.5,0.1] [--updates 20000]
@@ -175,8 +175,7 @@ def table(rows: list[dict]) -> str:
     body = "".join(
         f"| {r['share']:.2f} | {r['seed']} | {r['episodes_with_lift']} / {r['episodes']} | "
         f"{r['relabelled_reward_sum']:.1f} | {r['scripted_policy_return']:.1f} | {r.get('learner', OLD_LEARNER)} | "
-        f"{r['updates']} | "
-        f"{r['final_return']:.3f} | {r['best_eval_return']:.3f} | "
+        f"{r['updates']} | {r['final_return']:.3f} | {r['best_eval_return']:.3f} | "
         f"{'–' if r.get('learner') == 'iql' else format(r['alpha'], '.3f')} | "  # IQL keeps alpha unused
         f"{r.get('q_data_mean', float('nan')):.1f} | {r['hand_min_z']:.3f} | "
         f"{r['grip_closed']:.2f} | {r['cube_max_rise']:.3f} |\n"

@@ -159,7 +159,7 @@ def check_variants(variants) -> tuple[str, ...]:
     return names
 
 
-OFFLINE_LEARNERS = ("iql", "sac")
+OFFLINE_LEARNERS = ("iql", "sac")  # kinds of tacex_dsrl.learner.LEARNERS
 
 
 def _weights_name(text: str) -> str:
@@ -454,7 +454,7 @@ def exploration_metrics(log, cfg: ExperimentConfig) -> dict:
 
 
 def offline_run(eval_env, reward_fn: Callable, scene: str, seed: int, cfg: ExperimentConfig, out: Path) -> dict:
-    """Relabels a run's frozen buffer and trains SAC offline on state + tactile; writes offline.json.
+    """Relabels a run's frozen buffer and trains ``cfg.offline_learner`` on state + tactile; writes offline.json.
 
     Every variant's offline learner reads the same modalities (state and
     tactile), so offline returns compare the data, not the inputs.
@@ -509,14 +509,14 @@ def train_offline_policy(
     Returns:
         (the trained learner, its OfflineLog).
     """
-    from tacex_dsrl.learner import IQLLearner, SACLearner
+    from tacex_dsrl.learner import LEARNERS
 
     torch.manual_seed(seed)
     spec = dataclasses.replace(frozen.spec, image_shape=None)
     lc = cfg.learner
-    lc = dataclasses.replace(lc, encoder=dataclasses.replace(lc.encoder, normalize_state=bool(spec.state_dim)))
-    learner = (IQLLearner if cfg.offline_learner == "iql" else SACLearner)(spec, frozen.action_dim, lc)
-    if spec.state_dim:
+    lc = dataclasses.replace(lc, encoder=dataclasses.replace(lc.encoder, normalize_state=True))
+    learner = LEARNERS[cfg.offline_learner](spec, frozen.action_dim, lc)  # OFFLINE_LEARNERS are learner kinds
+    if learner.encoder.normalize_state:  # False without a state
         mean, std = frozen.state_statistics()
         learner.encoder.set_state_statistics(torch.from_numpy(mean), torch.from_numpy(std))
     log = train_offline(

@@ -373,11 +373,11 @@ class IQLLearner(SACLearner):
     def update(self, batch: Batch, bonus: bool = True) -> dict[str, float]:
         """One step of V (expectile), Q (TD on V(s')) and the advantage-weighted actor; ``bonus`` is unused."""
         s = concat_features(self.encoder(batch.obs))
+        sd = s.detach()
         with torch.no_grad():
             s2 = concat_features(self.encoder(batch.next_obs))
             target = batch.rewards + batch.discounts * (1.0 - batch.dones) * self.value(s2).squeeze(-1)
-            target_q = torch.min(*self.target_critic(s.detach(), batch.actions))
-        sd = s.detach()
+            target_q = torch.min(*self.target_critic(sd, batch.actions))
         v = self.value(sd).squeeze(-1)
         v_loss, info = losses.expectile_loss(target_q - v, self.iql.expectile)
         self.value_opt.zero_grad(set_to_none=True)

@@ -313,12 +313,8 @@ class Actor(nn.Module):
             u = mean
         else:
             u = mean + log_std.exp() * torch.randn_like(mean)
-        # Gaussian log-density of u, then the tanh change of variables (numerically stable form).
-        log_prob = (-0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
-        log_prob = log_prob - (2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1)
-        action = torch.tanh(u)
-        log_prob = log_prob - s.new_tensor(math.log(self.magnitude)) * u.shape[-1]
-        return action * self.magnitude, log_prob
+        log_prob = self._squashed_log_prob(u, mean, log_std)  # before tanh: keeps autograd's summation order
+        return torch.tanh(u) * self.magnitude, log_prob
 
     def _mean_log_std(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         mean, log_std = self.net(s).chunk(2, dim=-1)
@@ -331,10 +327,14 @@ class Actor(nn.Module):
         Actions at the bounds are moved ``eps`` inside them (atanh is infinite there).
         """
         mean, log_std = self._mean_log_std(s)
-        x = (actions / self.magnitude).clamp(-1.0 + eps, 1.0 - eps)
-        u = torch.atanh(x)
+        u = torch.atanh((actions / self.magnitude).clamp(-1.0 + eps, 1.0 - eps))
+        return self._squashed_log_prob(u, mean, log_std)
+
+    def _squashed_log_prob(self, u: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+        # Gaussian log-density of u, then the tanh change of variables (numerically stable form) and the scale.
         log_prob = (-0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
-        return log_prob - torch.log(self.magnitude * (1.0 - x**2)).sum(-1)
+        log_prob = log_prob - (2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1)
+        return log_prob - u.new_tensor(math.log(self.magnitude)) * u.shape[-1]
 
 
 class DoubleCritic(nn.Module):
