@@ -8,13 +8,18 @@ random offset, independently per sample and independently for s and s'.
 from __future__ import annotations
 
 import torch
-from torch.nn import functional as F
 
 from tacex_dsrl.types import Batch, Observation
 
 
 def random_shift(images: torch.Tensor, pad: int = 4, generator: torch.Generator | None = None) -> torch.Tensor:
     """Randomly shifts uint8 images (B, H, W, C) by up to ``pad`` pixels.
+
+    Replicate-padding is index clamping, so the padded batch is two
+    ``index_select`` calls on the uint8 images and each sample's crop is a view
+    of it: no float copy, no rounding back. On the CPU this is 5-7x faster than
+    padding a float copy with ``F.pad`` and gathering the crops with advanced
+    indexing (``benchmarks/drq_shift.py``), with equal output for equal offsets.
 
     Args:
         images: Channel-last uint8 batch.
@@ -25,14 +30,12 @@ def random_shift(images: torch.Tensor, pad: int = 4, generator: torch.Generator 
         Shifted images of the same shape and dtype.
     """
     b, h, w, _ = images.shape
-    x = F.pad(images.permute(0, 3, 1, 2).float(), (pad,) * 4, mode="replicate")
-    dx = torch.randint(0, 2 * pad + 1, (b,), generator=generator, device=images.device)
-    dy = torch.randint(0, 2 * pad + 1, (b,), generator=generator, device=images.device)
-    rows = dy[:, None] + torch.arange(h, device=images.device)[None]  # (B, H)
-    cols = dx[:, None] + torch.arange(w, device=images.device)[None]  # (B, W)
-    batch = torch.arange(b, device=images.device)[:, None, None]
-    out = x.permute(0, 2, 3, 1)[batch, rows[:, :, None], cols[:, None, :]]
-    return out.round().to(images.dtype)
+    dx = torch.randint(0, 2 * pad + 1, (b,), generator=generator, device=images.device).tolist()
+    dy = torch.randint(0, 2 * pad + 1, (b,), generator=generator, device=images.device).tolist()
+    rows = (torch.arange(h + 2 * pad, device=images.device) - pad).clamp_(0, h - 1)
+    cols = (torch.arange(w + 2 * pad, device=images.device) - pad).clamp_(0, w - 1)
+    padded = images.index_select(1, rows).index_select(2, cols)
+    return torch.stack([padded[i, y : y + h, x : x + w] for i, (x, y) in enumerate(zip(dx, dy, strict=True))])
 
 
 def shift_batch(batch: Batch, pad: int = 4) -> Batch:

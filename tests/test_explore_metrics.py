@@ -41,6 +41,19 @@ def test_mean_stderr():
     assert metrics.mean_stderr([4.0]) == (4.0, 0.0)
 
 
+def test_random_shift_equals_replicate_pad_then_crop_at_its_offsets():
+    """The index-clamping crop is DrQ's pad-and-crop: each sample equals its edge-padded image cut at (dy, dx)."""
+    img = torch.randint(0, 256, (16, 12, 10, 3), dtype=torch.uint8)
+    out = random_shift(img, pad=3, generator=torch.Generator().manual_seed(1))
+    g = torch.Generator().manual_seed(1)
+    dx, dy = torch.randint(0, 7, (16,), generator=g), torch.randint(0, 7, (16,), generator=g)
+    padded = np.pad(img.numpy(), ((0, 0), (3, 3), (3, 3), (0, 0)), mode="edge")
+    for b in range(16):
+        want = padded[b, dy[b] : dy[b] + 12, dx[b] : dx[b] + 10]
+        assert np.array_equal(out[b].numpy(), want), f"sample {b} is not its padded image cut at ({dy[b]}, {dx[b]})"
+    assert len({(int(x), int(y)) for x, y in zip(dx, dy, strict=True)}) > 1, "the offsets did not vary"
+
+
 def test_random_shift_keeps_shape_and_moves_content_by_at_most_pad():
     img = torch.zeros(8, 16, 16, 3, dtype=torch.uint8)
     img[:, 8, 8] = 255
