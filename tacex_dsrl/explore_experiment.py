@@ -568,38 +568,13 @@ def summarize(root: Path, cfg: ExperimentConfig) -> dict:
     """
     summary: dict = {"config": to_dict(cfg), "scenes": {}}
     for scene in cfg.scenes:
-        rows: dict[str, dict[str, Any]] = {}
         seed_runs: dict[str, dict[int, dict]] = {}  # variant -> seed -> the run's JSON
         for variant in cfg.variants:
             runs = {s: _read_run(run_dir(root, scene, variant, s)) for s in cfg.seeds}
             runs = {s: r for s, r in runs.items() if r}
-            if not runs:
-                continue
-            seed_runs[variant] = runs
-            vals = list(runs.values())
-            row: dict[str, Any] = {
-                key: metrics.mean_stderr([r[key] for r in vals if key in r])
-                for key in SUMMARY_KEYS
-                if any(key in r for r in vals)
-            }
-            row["grasp_counts"] = np.sum([r["grasp_counts"] for r in vals], axis=0).tolist()
-            row["pad_contact_counts"] = np.sum([r["pad_contact_counts"] for r in vals], axis=0).tolist()
-            row["curves"] = [r["pad_contact_curve"] for r in vals]
-            row["seeds"] = sorted(runs)
-            row["n_seeds"] = len(runs)
-            row["modalities"] = _modality_means([r.get("diagnostics", {}) for r in vals])
-            safety = safety_row([r["safety"] for r in vals if isinstance(r.get("safety"), dict)])
-            if safety:
-                row["safety"] = safety
-            rows[variant] = row
-        pad: dict[str, dict[int, Any]] = {  # variant -> seed -> pad-contact frequency
-            v: {s: r.get("pad_contact_frequency") for s, r in runs.items()} for v, runs in seed_runs.items()
-        }
-        summary["scenes"][scene] = {
-            "variants": rows,
-            "paired": _paired(pad),
-            "paired_diversity": _paired_diversity(seed_runs),
-        }
+            if runs:
+                seed_runs[variant] = runs
+        summary["scenes"][scene] = scene_block(seed_runs)
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     (root / "summary.json").write_text(json.dumps(summary, indent=1))
@@ -609,6 +584,49 @@ def summarize(root: Path, cfg: ExperimentConfig) -> dict:
         (root / f"{scene}_summary.json").write_text(json.dumps(one, indent=1))
         (root / f"{scene}_table.md").write_text(format_table(one))
     return summary
+
+
+def scene_block(seed_runs: dict[str, dict[int, dict]]) -> dict:
+    """One scene's part of the summary: a row per variant and the paired per-seed differences.
+
+    Args:
+        seed_runs: Variant -> seed -> that run's metrics (explore.json and offline.json merged).
+
+    Returns:
+        ``{"variants": {variant: summary_row}, "paired": ..., "paired_diversity": ...}``.
+    """
+    pad: dict[str, dict[int, Any]] = {  # variant -> seed -> pad-contact frequency
+        v: {s: r.get("pad_contact_frequency") for s, r in runs.items()} for v, runs in seed_runs.items()
+    }
+    return {
+        "variants": {v: summary_row(runs) for v, runs in seed_runs.items()},
+        "paired": _paired(pad),
+        "paired_diversity": _paired_diversity(seed_runs),
+    }
+
+
+def summary_row(runs: dict[int, dict]) -> dict:
+    """Mean ± s.e. over seeds of `SUMMARY_KEYS`, summed counts, the curves in seed order, modality means.
+
+    Args:
+        runs: Seed -> that run's metrics (explore.json and offline.json merged), at least one.
+    """
+    vals = [runs[s] for s in sorted(runs)]
+    row: dict[str, Any] = {
+        key: metrics.mean_stderr([r[key] for r in vals if key in r])
+        for key in SUMMARY_KEYS
+        if any(key in r for r in vals)
+    }
+    row["grasp_counts"] = np.sum([r["grasp_counts"] for r in vals], axis=0).tolist()
+    row["pad_contact_counts"] = np.sum([r["pad_contact_counts"] for r in vals], axis=0).tolist()
+    row["curves"] = [r["pad_contact_curve"] for r in vals]
+    row["seeds"] = sorted(runs)
+    row["n_seeds"] = len(runs)
+    row["modalities"] = _modality_means([r.get("diagnostics", {}) for r in vals])
+    safety = safety_row([r["safety"] for r in vals if isinstance(r.get("safety"), dict)])
+    if safety:
+        row["safety"] = safety
+    return row
 
 
 def safety_row(runs: list[dict]) -> dict:
