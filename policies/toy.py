@@ -475,8 +475,11 @@ def dppo_env() -> TwoPassageEnv:
 def dppo_toy_config(**overrides: Any) -> DPPOConfig:
     """DPPO sized for the toy on a CPU (as ``STEERING`` is for SAC): the issue's chain (10 steps, the last 5
     fine-tuned, sigma 0.1, the U-Net's output projection), with a larger actor learning rate and ratio clip
-    than the π0 settings (1e-3 and 0.05 against 5e-5 and 1e-2) and a small value MLP."""
-    return DPPOConfig(**{"actor_lr": 1e-3, "clip": 0.05, "hidden": (64, 64), **overrides})
+    than the π0 settings (3e-4 and 0.05 against 5e-5 and 1e-2) and a small value MLP. At 1e-3 the first
+    updates, made while the value net is still untrained, knocked seed 0's rollout success from 0.42 to 0.17 on
+    one CPU and it ended below its base (0.36 against 0.43) where another CPU's float rounding had given 0.82;
+    at 3e-4 it rose steadily (0.48 -> 0.74 over the first 20 updates) on the CPU where 1e-3 failed."""
+    return DPPOConfig(**{"actor_lr": 3e-4, "clip": 0.05, "hidden": (64, 64), **overrides})
 
 
 def dppo_experiment(

@@ -467,8 +467,9 @@ def test_the_deadline_ends_a_late_episode_as_a_failure_and_a_timely_one_as_a_suc
 @pytest.mark.slow
 @pytest.mark.usefixtures("one_torch_thread")
 def test_dppo_fine_tuning_raises_the_toy_base_policys_success(tmp_path):
-    """Measured (``python benchmarks/dppo_learning.py --seeds S``, 100 episodes, 30k env steps, 57 updates):
-    base 0.43 / 0.45 / 0.33, fine-tuned 0.82 / 0.71 / 0.74 for seeds 0 / 1 / 2 (paired +0.35 ± 0.05)."""
+    """Measured (``python benchmarks/dppo_learning.py --seeds S``, 100 episodes, 30k env steps, 56-58 updates):
+    base 0.43 / 0.38 / 0.33, fine-tuned 0.88 / 0.88 / 0.64 for seeds 0 / 1 / 2 (paired +0.42 ± 0.06). At the
+    earlier actor lr 1e-3 seed 0 ended at 0.36 on one CPU and 0.82 on another (``experiments/results/dppo_toy``)."""
     from policies import toy
 
     r = toy.dppo_experiment(tmp_path, seed=0, episodes=100, env_steps=30_000)
