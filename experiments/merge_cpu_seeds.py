@@ -22,7 +22,7 @@ came from where. Writes ``<scene>_summary.json`` and ``<scene>_table.md`` to
 
 Usage:
     python experiments/merge_cpu_seeds.py --runs experiments/results/explore_cpu_v3/per_run \\
-        --snapshot 3523a79 --out experiments/results/explore_cpu_v3/merged
+        --snapshot 3523a79 --out experiments/results/explore_cpu_v3
 """
 
 from __future__ import annotations
@@ -47,9 +47,10 @@ TAIL_WINDOWS = 6  # last 20% of 60k steps in windows of 2000 (the cpu preset)
 def history(scene: str, until: str) -> list[tuple[str, dict]]:
     """(commit, summary) of every commit of the scene's summary up to ``until``, oldest first."""
     path = SUMMARY.format(scene=scene)
-    commits = subprocess.run(
-        ["git", "log", "--reverse", "--format=%h", until, "--", path], capture_output=True, text=True, check=True
-    ).stdout.split()
+    log = subprocess.run(["git", "log", "--reverse", "--format=%h", until, "--", path], capture_output=True, text=True)
+    commits = log.stdout.split()
+    if log.returncode or not commits:
+        raise SystemExit(f"--snapshot {until!r}: no commit of {path} up to it; give a commit of this repository's main")
     out = []
     for c in commits:
         text = subprocess.run(["git", "show", f"{c}:{path}"], capture_output=True, text=True, check=True).stdout
@@ -65,7 +66,7 @@ def tail_pad(curve: list[float]) -> float:
 def difference(row: dict, known: dict[int, dict], seed: int) -> dict:
     """The metrics of ``seed``, the one seed of ``row`` not in ``known``."""
     n = row["n_seeds"]
-    rec: dict = {"recovered_from": None}
+    rec: dict = {}
     for key in ex.SUMMARY_KEYS:
         others = [r[key] for r in known.values() if key in r]
         if key in row and len(others) == n - 1:

@@ -17,7 +17,7 @@ def random_shift(images: torch.Tensor, pad: int = 4, generator: torch.Generator 
 
     Replicate-padding is index clamping, so the padded batch is two
     ``index_select`` calls on the uint8 images and each sample's crop is a view
-    of it: no float copy, no rounding back. On the CPU this is 5-7x faster than
+    of it: no float copy, no rounding back. On the CPU this was 2.9x faster than
     padding a float copy with ``F.pad`` and gathering the crops with advanced
     indexing (``benchmarks/drq_shift.py``), with equal output for equal offsets.
 
