@@ -126,7 +126,7 @@ def merge(scene: str, until: str, runs_root: Path) -> dict:
     later: dict[str, dict[int, dict]] = {}
     for vdir in sorted((runs_root / scene).glob("*")) if (runs_root / scene).exists() else []:
         for sdir in sorted(vdir.glob("seed*")):
-            run = ex._read_run(sdir)
+            run = ex.read_run(sdir)
             if run:
                 later.setdefault(ex.as_variant(run["variant"]).name, {})[int(sdir.name[4:])] = run
     pad = {v: dict(zip(sorted(r["seeds"]), map(tail_pad, r["curves"]), strict=True)) for v, r in rows.items()}
@@ -143,7 +143,7 @@ def merge(scene: str, until: str, runs_root: Path) -> dict:
         seed_runs[variant] = merged
         pad[variant] = {s: r["pad_contact_frequency"] for s, r in merged.items()}
     complete = {v: r for v, r in seed_runs.items() if v in ("0,1,0", "1,1,0")}
-    return {"variants": rows, "paired": ex._paired(pad), "paired_diversity": ex._paired_diversity(complete)}
+    return {"variants": rows, "paired": ex.paired(pad), "paired_diversity": ex.paired_diversity(complete)}
 
 
 def main() -> None:

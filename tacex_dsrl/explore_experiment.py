@@ -570,7 +570,7 @@ def summarize(root: Path, cfg: ExperimentConfig) -> dict:
     for scene in cfg.scenes:
         seed_runs: dict[str, dict[int, dict]] = {}  # variant -> seed -> the run's JSON
         for variant in cfg.variants:
-            runs = {s: _read_run(run_dir(root, scene, variant, s)) for s in cfg.seeds}
+            runs = {s: read_run(run_dir(root, scene, variant, s)) for s in cfg.seeds}
             runs = {s: r for s, r in runs.items() if r}
             if runs:
                 seed_runs[variant] = runs
@@ -600,8 +600,8 @@ def scene_block(seed_runs: dict[str, dict[int, dict]]) -> dict:
     }
     return {
         "variants": {v: summary_row(runs) for v, runs in seed_runs.items()},
-        "paired": _paired(pad),
-        "paired_diversity": _paired_diversity(seed_runs),
+        "paired": paired(pad),
+        "paired_diversity": paired_diversity(seed_runs),
     }
 
 
@@ -665,7 +665,7 @@ def _modality_means(diagnostics: list[dict]) -> dict:
     return {mod: {k: metrics.mean_stderr(v) for k, v in vals.items()} for mod, vals in out.items()}
 
 
-def _paired(per_seed: dict[str, dict[int, float]]) -> dict:
+def paired(per_seed: dict[str, dict[int, float]]) -> dict:
     """(0,1,0) minus each other variant, and their ratio, over the seeds both ran."""
     ref = per_seed.get("0,1,0")
     if not ref:
@@ -688,7 +688,7 @@ def _paired(per_seed: dict[str, dict[int, float]]) -> dict:
 DIVERSITY_KEYS = {"effective_objects_contact": "2^H pad contacts", "effective_objects": "2^H grasps"}
 
 
-def _paired_diversity(seed_runs: dict[str, dict[int, dict]], a: str = "1,1,0", b: str = "0,1,0") -> dict:
+def paired_diversity(seed_runs: dict[str, dict[int, dict]], a: str = "1,1,0", b: str = "0,1,0") -> dict:
     """``a`` minus ``b`` in each of `DIVERSITY_KEYS`, per seed both ran: per-seed values and mean ± s.e.
 
     Empty in a one-object scene (every run's ``objects`` lists one), where 2^H is 1 by definition.
@@ -711,7 +711,8 @@ def _paired_diversity(seed_runs: dict[str, dict[int, dict]], a: str = "1,1,0", b
     return out
 
 
-def _read_run(path: Path) -> dict:
+def read_run(path: Path) -> dict:
+    """A run directory's explore.json and offline.json merged, less their wall-clock ``seconds``; {} if neither."""
     result = {}
     for name in ("explore.json", "offline.json"):
         if (path / name).exists():
