@@ -6,6 +6,11 @@ import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+if os.environ.get("PYTEST_XDIST_WORKER"):  # scripts/test.sh runs one worker per core: one intra-op thread each
+    import torch
+
+    torch.set_num_threads(1)
+
 
 @pytest.fixture(autouse=True)
 def _seed_everything():

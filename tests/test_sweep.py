@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -33,10 +34,13 @@ LEARNING = (
 
 
 @pytest.fixture(autouse=True)
-def ray_tmp(tmp_path_factory, monkeypatch):
-    """Ray's session files in a short temporary directory (its socket paths must stay under 107 characters)."""
-    monkeypatch.setenv("RAY_TMPDIR", str(tmp_path_factory.mktemp("ray", numbered=True)))
-    monkeypatch.setenv("MUJOCO_GL", os.environ.get("MUJOCO_GL", "egl"))
+def ray_tmp(monkeypatch):
+    """Ray's session files in a short temporary directory: its socket paths must stay under 107 characters, which
+    pytest's own temporary directories (``/tmp/pytest-of-<user>/pytest-<n>/popen-gw<k>/...`` under xdist) overrun."""
+    with tempfile.TemporaryDirectory(prefix="ray", ignore_cleanup_errors=True) as short:
+        monkeypatch.setenv("RAY_TMPDIR", short)
+        monkeypatch.setenv("MUJOCO_GL", os.environ.get("MUJOCO_GL", "egl"))
+        yield
 
 
 def _cli_args(*argv: str) -> argparse.Namespace:
