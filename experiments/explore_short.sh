@@ -16,7 +16,6 @@ for seed in 0 1; do
   "$PY" -m cli.main explore --preset short --out "$OUT" --overwrite --seeds "$seed" > "$OUT/worker$seed.log" 2>&1 &
 done
 wait || { cat "$OUT"/worker*.log >&2; exit 1; }
-grep -h "^single .* seed" "$OUT"/worker*.log || true
 "$PY" -m cli.main explore --preset short --out "$OUT" --resume
 "$PY" - "$OUT" <<'PY'
 import json, sys
